@@ -1,0 +1,30 @@
+# Two commands a newcomer needs: `make demo` (the daemon against the SITL plant) and `make test`.
+# Both create .venv and install the project into it when needed.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test lint bench clean venv
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/usv predict scenarios/eccbaw.toml --plan eccbaw --png out/eccbaw-predict.png
+	$(BIN)/usv mc scenarios/eccbaw.toml --plan eccbaw --runs 2000 --png out/eccbaw-mc.png
+
+test: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+clean:
+	rm -rf $(VENV) out .pytest_cache
