@@ -1,0 +1,1 @@
+"""Device twins: emulators that speak the real devices' bytes through pseudo-terminals."""
