@@ -65,6 +65,24 @@ class ActuatorLimits:
 
 
 @dataclass(frozen=True)
+class ControlWeights:
+    """LQR weights of A.5-A.7: state costs with and without position feedback, input cost."""
+
+    q_position: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 2.0, 1.0)
+    q_velocity: tuple[float, ...] = (2.0, 2.0, 2.0)
+    r: tuple[float, ...] = (0.05, 0.05)
+
+    def __post_init__(self) -> None:
+        for name, size in (("q_position", 6), ("q_velocity", 3), ("r", 2)):
+            value = tuple(float(x) for x in getattr(self, name))
+            if len(value) != size or min(value) < 0:
+                raise ModelError(f"[control] {name} must be {size} non-negative numbers")
+            object.__setattr__(self, name, value)
+        if min(self.r) <= 0:
+            raise ModelError("[control] r must be positive")
+
+
+@dataclass(frozen=True)
 class VesselModel:
     """A vessel: its parameter vector, its noise models, its plant terms and its limits.
 
@@ -78,6 +96,7 @@ class VesselModel:
     W_s: np.ndarray
     plant: PlantTerms = field(default_factory=PlantTerms)
     limits: ActuatorLimits = field(default_factory=ActuatorLimits)
+    control: ControlWeights = field(default_factory=ControlWeights)
 
     def __post_init__(self) -> None:
         beta = np.asarray(self.beta, dtype=float)
@@ -194,8 +213,13 @@ def vessel_from_dict(data: dict, where: str = "vessel") -> VesselModel:
         azimuth_max_rad=np.deg2rad(float(lim.get("azimuth_max_deg", 180.0))),
         azimuth_rate_rad_s=np.deg2rad(float(lim.get("azimuth_rate_deg_s", 95.0))),
     )
+    ctl = data.get("control", {})
+    unknown_ctl = sorted(set(ctl) - {"q_position", "q_velocity", "r"})
+    if unknown_ctl:
+        raise ModelError(f"{where}: [control] has unknown keys {', '.join(unknown_ctl)}")
     return VesselModel(
         name=str(data.get("name", where)),
+        control=ControlWeights(**ctl),
         beta=beta,
         W_nu=W_meas / sample_hz,
         W_s=W_s,

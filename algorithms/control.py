@@ -1,0 +1,149 @@
+"""The shared control law: feedforward/feedback in reference-local coordinates (thesis 3.5).
+
+Error convention (used everywhere in the project): e = x - r, state minus reference (the
+text of 3.5.1; (3.28) prints the opposite sign). The law (3.40), with the underactuated
+feedforward b_inv of (3.69), is
+
+    tau = -K_nu nu_e - K_eta0 eta_e0 - b_inv a nu_r,   eta_e0 = J(psi_r)^T (eta - eta_r)
+
+The gain of each maneuver is an LQR designed with scipy's CARE on the reference-local
+linearisation [[a, 0], [I, S_nu(nu_r)^T]] of (3.52) (see INDEX.md: designing on the
+"psi = 0" system without the kinematic coupling leaves cross-track error nearly
+uncontrolled). Maneuvers without position feedback use the velocity subsystem only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import solve_continuous_are
+
+from algorithms.model import VesselModel
+
+
+class ControlError(ValueError):
+    """A controller that cannot be designed or whose closed loop is unstable."""
+
+
+@dataclass(frozen=True)
+class Controller:
+    """Gain and feedforward of one maneuver: tau = -K e0 + tau_ff."""
+
+    K: np.ndarray
+    nu_r: np.ndarray
+    tau_ff: np.ndarray
+    position_feedback: bool
+
+
+def b_inv(model: VesselModel) -> np.ndarray:
+    """b_inv of (3.69): the u and r rows of b inverted onto the tau_x and tau_y columns."""
+    b = model.b
+    return np.array([[1.0 / b[0, 0], 0.0, 0.0], [0.0, 0.0, 1.0 / b[2, 1]]])
+
+
+def s_nu(nu_r: np.ndarray) -> np.ndarray:
+    """S_nu(nu_r) of (3.55); its transpose couples velocity into reference-local position."""
+    u, v, r = nu_r
+    return np.array([[0.0, -r, 0.0], [r, 0.0, 0.0], [-v, u, 0.0]])
+
+
+def reference_local_system(model: VesselModel, nu_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Open-loop reference-local error dynamics A = [[a, 0], [I, S_nu^T]], B = [[b], [0]]."""
+    A = np.zeros((6, 6))
+    A[:3, :3] = model.a
+    A[3:, :3] = np.eye(3)
+    A[3:, 3:] = s_nu(nu_r).T
+    B = np.vstack([model.b, np.zeros((3, 2))])
+    return A, B
+
+
+def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """K = R^-1 B^T P with P from the continuous algebraic Riccati equation (B.1)."""
+    try:
+        P = solve_continuous_are(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ControlError(f"LQR design failed (CARE has no stabilising solution): {exc}") from None
+    return np.linalg.solve(R, B.T @ P)
+
+
+def design_controller(
+    model: VesselModel, nu_r: np.ndarray, position_feedback: bool
+) -> Controller:
+    """The LQR controller of one maneuver (3.41), with Q and R from the vessel's A.5-A.7."""
+    nu_r = np.asarray(nu_r, dtype=float)
+    A, B = reference_local_system(model, nu_r)
+    R = np.diag(model.control.r)
+    K = np.zeros((2, 6))
+    if position_feedback:
+        K[:] = lqr_gain(A, B, np.diag(model.control.q_position), R)
+    else:
+        K[:, :3] = lqr_gain(A[:3, :3], B[:3], np.diag(model.control.q_velocity), R)
+    tau_ff = -b_inv(model) @ model.a @ nu_r
+    return Controller(K, nu_r, tau_ff, position_feedback)
+
+
+def closed_loop_matrix(model: VesselModel, ctrl: Controller) -> np.ndarray:
+    """A0 of (3.52): the reference-local closed loop [[a - b K_nu, -b K_eta0], [I, S_nu^T]]."""
+    A, B = reference_local_system(model, ctrl.nu_r)
+    return A - B @ ctrl.K
+
+
+def closed_loop_margin(model: VesselModel, ctrl: Controller) -> float:
+    """Largest real part of the closed-loop poles that the controller regulates.
+
+    With position feedback all six; without it the velocity subsystem (position error is
+    then open loop by design).
+    """
+    A0 = closed_loop_matrix(model, ctrl)
+    block = A0 if ctrl.position_feedback else A0[:3, :3]
+    return float(np.max(np.linalg.eigvals(block).real))
+
+
+def check_closed_loop(
+    model: VesselModel, nu_refs: dict[str, np.ndarray], plant: VesselModel | None = None
+) -> None:
+    """Raise ControlError if any maneuver's closed loop is unstable.
+
+    The controllers are designed on ``model``; ``plant`` (default: the same model) is the
+    dynamics they are closed around, so a learned estimate can be checked against itself
+    or a design against another model.
+    """
+    plant = model if plant is None else plant
+    for letter, nu_r in nu_refs.items():
+        ctrl = design_controller(model, nu_r, letter in "abcw")
+        margin = closed_loop_margin(plant, ctrl)
+        if not margin < 0.0:
+            raise ControlError(
+                f"closed loop of maneuver '{letter}' is unstable (pole real part {margin:.3g})"
+            )
+
+
+def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
+    """Angle wrapped to [-pi, pi)."""
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def reference_local_error(
+    nu: np.ndarray, eta: np.ndarray, nu_r: np.ndarray, eta_r: np.ndarray
+) -> np.ndarray:
+    """e0 = [nu - nu_r, J(psi_r)^T (eta - eta_r)] of (3.37), heading error wrapped.
+
+    Works on single states (3,) or batches (n, 3); returns (..., 6).
+    """
+    nu, eta, eta_r = np.asarray(nu), np.asarray(eta), np.asarray(eta_r)
+    d = eta - eta_r
+    c, s = np.cos(eta_r[..., 2]), np.sin(eta_r[..., 2])
+    along = c * d[..., 0] + s * d[..., 1]
+    cross = -s * d[..., 0] + c * d[..., 1]
+    return np.concatenate(
+        [nu - nu_r, np.stack([along, cross, wrap_angle(d[..., 2])], axis=-1)], axis=-1
+    )
+
+
+def control_law(
+    ctrl: Controller, nu: np.ndarray, eta: np.ndarray, eta_r: np.ndarray
+) -> np.ndarray:
+    """tau of (3.40) for one state (3,) or a batch (n, 3) against the reference pose eta_r."""
+    e0 = reference_local_error(nu, eta, ctrl.nu_r, eta_r)
+    return ctrl.tau_ff - e0 @ ctrl.K.T

@@ -1,0 +1,250 @@
+"""Predicted mean and covariance of the path-following error through a plan (thesis 3.6).
+
+Within a maneuver the reference-local error e0 = [nu_e, x_e0, y_e0, psi_e0] obeys (3.73)
+
+    e0_dot = A0 e0 + d + J1(t)^T F + w,     A0 = [[a - b K_nu, -b K_eta0], [I, S_nu^T]]
+
+with the underactuation residual d of (3.72) and the mean global force F rotating into the
+reference frame as J1(t)^T F = e^{S1^T t} J1(0)^T F. The mean (3.74) is propagated exactly by
+one matrix exponential of the system augmented with d and J1^T F (no inverse of A0, which
+is singular when position is not fed back); the covariance (3.62) by the block matrix
+exponential of (3.63)-(3.65), with the steady state (3.67) used when a step is long enough
+for that exponential to lose precision. Across maneuvers the mean jumps by the change of
+reference velocity (3.75), the covariance is continuous, and the termination criteria zero
+the along-track (a, b, c, w) or heading (d, f) error at each maneuver's end (Algorithm 5),
+here through the linear map of ``termination_map``, which also carries the heading and
+cross-track error that an early or late switch on a turn creates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from scipy.linalg import expm, solve_continuous_lyapunov
+
+from algorithms.control import Controller, b_inv, closed_loop_matrix, design_controller
+from algorithms.maneuvers import ALONG_TRACK_END, HEADING_END, Plan
+from algorithms.model import VesselModel
+
+ALONG, CROSS, HEADING = 3, 4, 5
+"""Indices of the reference-local position errors in e0."""
+
+
+def covariance_propagator(A0: np.ndarray, W: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Phi = e^{A0 h} and Qd with Sigma(h) = Phi Sigma(0) Phi^T + Qd for (3.62).
+
+    From (3.63)-(3.65): e^{M h} with M = [[-A0^T, 0], [W, A0]] gives Y1 = e^{-A0^T h} and,
+    from Sigma(0) = 0, Y2, so Qd = Y2 Y1^-1 and Phi = Y1^-T. When Y1 is too ill-conditioned
+    (a long step on a stable loop), the steady state Sigma_inf of (3.67) gives the exact
+    Qd = Sigma_inf - Phi Sigma_inf Phi^T instead.
+    """
+    n = A0.shape[0]
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = -A0.T
+    M[n:, :n] = W
+    M[n:, n:] = A0
+    E = expm(M * h)
+    Y1, Y2 = E[:n, :n], E[n:, :n]
+    if np.linalg.cond(Y1) < 1e10:
+        Y1_inv = np.linalg.inv(Y1)
+        Qd = Y2 @ Y1_inv
+        return Y1_inv.T, 0.5 * (Qd + Qd.T)
+    Phi = expm(A0 * h)
+    if np.max(np.linalg.eigvals(A0).real) < 0.0:
+        S_inf = solve_continuous_lyapunov(A0, -W)
+        Qd = S_inf - Phi @ S_inf @ Phi.T
+        return Phi, 0.5 * (Qd + Qd.T)
+    Phi_half, Qd_half = covariance_propagator(A0, W, h / 2.0)
+    return Phi, Phi_half @ Qd_half @ Phi_half.T + Qd_half
+
+
+def covariance_at(A0: np.ndarray, W: np.ndarray, Sigma0: np.ndarray, t: float) -> np.ndarray:
+    """Sigma0(t) of (3.62) from Sigma0(0) after time t within one maneuver."""
+    Phi, Qd = covariance_propagator(A0, W, t)
+    return Phi @ Sigma0 @ Phi.T + Qd
+
+
+@dataclass(frozen=True)
+class ManeuverDynamics:
+    """Everything the prediction needs of one maneuver, computed once per maneuver type."""
+
+    A0: np.ndarray
+    d: np.ndarray
+    S1T: np.ndarray
+    W: np.ndarray
+
+    def mean_propagator(self, h: float) -> np.ndarray:
+        """13x13 transition of z = [e0, 1, g] over h, with g = J1^T F rotating by S1^T (3.74)."""
+        Z = np.zeros((13, 13))
+        Z[:6, :6] = self.A0
+        Z[:6, 6] = self.d
+        Z[:6, 7:] = np.eye(6)
+        Z[7:, 7:] = self.S1T
+        return expm(Z * h)
+
+    def step(self, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(mean transition, Phi, Qd) over a step of length h."""
+        Phi, Qd = covariance_propagator(self.A0, self.W, h)
+        return self.mean_propagator(h), Phi, Qd
+
+
+def maneuver_dynamics(model: VesselModel, ctrl: Controller, W_nu: np.ndarray) -> ManeuverDynamics:
+    """A0 (3.52), d (3.72), S1 and the noise of (3.61) for one maneuver's controller."""
+    A0 = closed_loop_matrix(model, ctrl)
+    a, b = model.a, model.b
+    d = np.zeros(6)
+    d[:3] = (a - b @ b_inv(model) @ a) @ ctrl.nu_r
+    S1T = np.zeros((6, 6))
+    r = ctrl.nu_r[2]
+    S1T[:2, :2] = np.array([[0.0, r], [-r, 0.0]])
+    W = np.zeros((6, 6))
+    W[:3, :3] = W_nu
+    return ManeuverDynamics(A0, d, S1T, W)
+
+
+def plan_controllers(model: VesselModel, plan: Plan) -> tuple[Controller, ...]:
+    """One LQR controller per maneuver, designed once per distinct (letter, nu_r)."""
+    cache: dict[tuple, Controller] = {}
+    out = []
+    for m in plan.maneuvers:
+        key = (m.letter, *np.round(m.nu_r, 12))
+        if key not in cache:
+            cache[key] = design_controller(model, m.nu_r, m.position_feedback)
+        out.append(cache[key])
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class ErrorPrediction:
+    """Predicted error statistics at sample times of a plan (reference-local and global)."""
+
+    t: np.ndarray
+    maneuver: np.ndarray
+    tau: np.ndarray
+    ref_pose: np.ndarray
+    ref_nu: np.ndarray
+    mean: np.ndarray
+    cov: np.ndarray
+
+    @cached_property
+    def mean_pose(self) -> np.ndarray:
+        """Predicted mean pose: eta_r + J(psi_r) eta_e0 (3.58)."""
+        c, s = np.cos(self.ref_pose[:, 2]), np.sin(self.ref_pose[:, 2])
+        ex, ey = self.mean[:, ALONG], self.mean[:, CROSS]
+        return self.ref_pose + np.stack(
+            [c * ex - s * ey, s * ex + c * ey, self.mean[:, HEADING]], axis=-1
+        )
+
+    def std(self, index: int) -> np.ndarray:
+        """Standard deviation of one reference-local error component."""
+        return np.sqrt(np.maximum(self.cov[:, index, index], 0.0))
+
+    @cached_property
+    def global_cov(self) -> np.ndarray:
+        """Sigma(t) = J2 Sigma0 J2^T (3.66)."""
+        J2 = np.zeros((len(self.t), 6, 6))
+        J2[:, :3, :3] = np.eye(3)
+        c, s = np.cos(self.ref_pose[:, 2]), np.sin(self.ref_pose[:, 2])
+        J2[:, 3, 3], J2[:, 3, 4], J2[:, 4, 3], J2[:, 4, 4] = c, -s, s, c
+        J2[:, 5, 5] = 1.0
+        return J2 @ self.cov @ np.transpose(J2, (0, 2, 1))
+
+
+def termination_map(letter: str, nu_r: np.ndarray) -> np.ndarray | None:
+    """Linear map of e0 at a maneuver's end by its termination criterion (3.6.6).
+
+    The thesis zeroes the along-track (a, b, c, w) or heading (d, f) error. A run that is
+    behind by x_e0 ends dt = -x_e0 / u_r later, while its pose moves at nu_r relative to the
+    fixed end pose, so its cross-track and heading errors at the switch are
+    y - (v_r / u_r) x and psi - (r_r / u_r) x; likewise dt = -psi_e0 / r_r for the heading
+    criterion. On straight legs this is exactly the thesis's zeroing; on turns it keeps the
+    heading and cross-track error that the early or late switch creates.
+    """
+    u, v, r = nu_r
+    if letter in ALONG_TRACK_END and abs(u) > 1e-9:
+        index, rate = ALONG, u
+    elif letter in HEADING_END and abs(r) > 1e-9:
+        index, rate = HEADING, r
+    else:
+        return None
+    T = np.eye(6)
+    T[3:, index] -= np.array([u, v, r]) / rate
+    return T
+
+
+def predict(
+    plan: Plan,
+    model: VesselModel,
+    *,
+    dt: float = 0.5,
+    controllers: tuple[Controller, ...] | None = None,
+    W_nu: np.ndarray | None = None,
+) -> ErrorPrediction:
+    """Algorithm 5 over a whole plan, sampled every ``dt`` within each maneuver.
+
+    Samples sit at tau = 0, dt, 2 dt, ... < T_k of every maneuver k (tau = 0 after the
+    transition of (3.75)) and one last sample at the plan's end after its termination
+    criterion. The mean force is the model's (fU, fV); ``W_nu`` defaults to the model's.
+    """
+    controllers = plan_controllers(model, plan) if controllers is None else controllers
+    W_nu = model.W_nu if W_nu is None else W_nu
+    f_global = np.array([model.param("fU"), model.param("fV"), 0.0])
+    dyn_cache: dict[int, ManeuverDynamics] = {}
+    step_cache: dict[tuple[int, float], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    mean = np.zeros(6)
+    mean[:3] = plan.start_nu - plan.maneuvers[0].nu_r
+    cov = np.zeros((6, 6))
+    rows: list[tuple] = []
+    for k, (m, ctrl) in enumerate(zip(plan.maneuvers, controllers, strict=True)):
+        key = id(ctrl)
+        if key not in dyn_cache:
+            dyn_cache[key] = maneuver_dynamics(model, ctrl, W_nu)
+        dyn = dyn_cache[key]
+        g = np.zeros(6)
+        c, s = np.cos(m.start[2]), np.sin(m.start[2])
+        g[:2] = [c * f_global[0] + s * f_global[1], -s * f_global[0] + c * f_global[1]]
+        taus = np.arange(0.0, m.duration - 1e-9, dt)
+        for j, tau in enumerate(taus):
+            rows.append((k, tau, mean.copy(), cov.copy()))
+            h = (taus[j + 1] if j + 1 < len(taus) else m.duration) - tau
+            skey = (key, round(h, 12))
+            if skey not in step_cache:
+                step_cache[skey] = dyn.step(h)
+            Pm, Phi, Qd = step_cache[skey]
+            z = Pm @ np.concatenate([mean, [1.0], g])
+            mean, g = z[:6], z[7:]
+            cov = Phi @ cov @ Phi.T + Qd
+        T_end = termination_map(m.letter, m.nu_r)
+        if T_end is not None:
+            mean = T_end @ mean
+            cov = T_end @ cov @ T_end.T
+        if k + 1 < len(plan.maneuvers):
+            mean[:3] -= plan.maneuvers[k + 1].nu_r - m.nu_r
+    last = plan.maneuvers[-1]
+    rows.append((len(plan.maneuvers) - 1, last.duration, mean.copy(), cov.copy()))
+    return _assemble(plan, rows)
+
+
+def _assemble(plan: Plan, rows: list[tuple]) -> ErrorPrediction:
+    k = np.array([r[0] for r in rows], dtype=int)
+    tau = np.array([r[1] for r in rows])
+    starts = plan.starts
+    ref_pose = np.empty((len(rows), 3))
+    ref_nu = np.empty((len(rows), 3))
+    for i, m in enumerate(plan.maneuvers):
+        sel = k == i
+        ref_pose[sel] = m.reference(tau[sel])
+        ref_nu[sel] = m.nu_r
+    return ErrorPrediction(
+        t=starts[k] + tau,
+        maneuver=k,
+        tau=tau,
+        ref_pose=ref_pose,
+        ref_nu=ref_nu,
+        mean=np.array([r[2] for r in rows]),
+        cov=np.array([r[3] for r in rows]),
+    )
+

@@ -1,0 +1,131 @@
+"""Vectorised Monte Carlo: thousands of runs of one plan on the true plant at once.
+
+Every run executes the plan with the shared control law (``algorithms.control``) at the
+control rate, through the thruster model, with its own noise; each run ends its maneuvers
+by the termination criteria of 3.6.6 (``algorithms.execution``). Errors are sampled at the
+prediction's sample points in plan progress (maneuver k, time tau since it started), so a
+run that ends a maneuver early or late is compared at the same place in the plan.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from algorithms.control import Controller, reference_local_error
+from algorithms.execution import PlanExecutor
+from algorithms.maneuvers import Plan
+from algorithms.model import VesselModel
+from sim.plant import Plant, PlantState
+
+
+@dataclass(frozen=True)
+class MonteCarloResult:
+    """Sampled errors of every run and what the runs did that the prediction ignores."""
+
+    e0: np.ndarray
+    pose: np.ndarray
+    trajectories: np.ndarray
+    saturated_fraction: float
+    slew_limited_fraction: float
+    timeouts: int
+    unfinished: int
+    wall_time_s: float
+
+    @property
+    def runs(self) -> int:
+        """Number of runs."""
+        return self.e0.shape[0]
+
+    def mean(self) -> np.ndarray:
+        """Sample mean of e0 at each sample point, (n_samples, 6)."""
+        return np.nanmean(self.e0, axis=0)
+
+    def std(self) -> np.ndarray:
+        """Sample standard deviation of e0 at each sample point, (n_samples, 6)."""
+        return np.nanstd(self.e0, axis=0, ddof=1)
+
+
+def run_plan(
+    plan: Plan,
+    controllers: tuple[Controller, ...],
+    truth: VesselModel,
+    *,
+    runs: int,
+    samples: tuple[np.ndarray, np.ndarray],
+    seed: int = 0,
+    dt: float = 0.02,
+    control_dt: float = 0.1,
+    keep_trajectories: int = 30,
+) -> MonteCarloResult:
+    """Run ``plan`` ``runs`` times on the plant ``truth``; sample e0 at (maneuver, tau) points.
+
+    ``dt`` is the integration step and ``control_dt`` the control period (zero-order hold);
+    choose sample times that are multiples of dt so every run is sampled exactly there.
+    """
+    start = time.perf_counter()
+    sample_k, sample_tau = (np.asarray(x) for x in samples)
+    n_samples = len(sample_k)
+    plant = Plant(truth, np.random.default_rng(seed), dt=dt)
+    state = PlantState.at(runs, plan.start, plan.start_nu)
+    ex = PlanExecutor(plan, controllers, runs)
+    e0 = np.full((runs, n_samples, 6), np.nan)
+    pose = np.full((runs, n_samples, 3), np.nan)
+    next_j = np.zeros(runs, dtype=int)
+    keep = min(keep_trajectories, runs)
+    track = [state.eta[:keep].copy()]
+    ticks_per_control = max(1, round(control_dt / dt))
+    tau_cmd = np.zeros((runs, 2))
+    saturated = slew_limited = commands = 0
+    t_max = 2.0 * plan.duration + 30.0
+    step = 0
+
+    def record() -> None:
+        while True:
+            pending = next_j < n_samples
+            j = np.minimum(next_j, n_samples - 1)
+            due = pending & (
+                ex.done
+                | (ex.k > sample_k[j])
+                | ((ex.k == sample_k[j]) & (ex.tau >= sample_tau[j] - 1e-9))
+            )
+            if not due.any():
+                return
+            idx = np.flatnonzero(due)
+            for i in np.unique(ex.k[idx]):
+                sel = idx[ex.k[idx] == i]
+                m = plan.maneuvers[i]
+                e0[sel, next_j[sel]] = reference_local_error(
+                    state.nu[sel], state.eta[sel], m.nu_r, m.reference(ex.tau[sel])
+                )
+                pose[sel, next_j[sel]] = state.eta[sel]
+            next_j[idx] += 1
+
+    record()
+    while not ex.done.all() and step * dt < t_max:
+        active = ~ex.done
+        if step % ticks_per_control == 0:
+            tau_cmd = np.where(active[:, None], ex.command(state.nu, state.eta), 0.0)
+            lim = truth.limits.thrust_max
+            saturated += int(np.sum(np.hypot(tau_cmd[active, 0], tau_cmd[active, 1]) > lim))
+            commands += int(active.sum())
+        force, limited = plant.thruster(state, tau_cmd)
+        slew_limited += int(np.sum(limited & active))
+        plant.step(state, force)
+        step += 1
+        ex.advance(dt, state.eta)
+        record()
+        if step % 5 == 0:
+            track.append(state.eta[:keep].copy())
+    return MonteCarloResult(
+        e0=e0,
+        pose=pose,
+        trajectories=np.stack(track, axis=1),
+        saturated_fraction=saturated / max(commands, 1),
+        slew_limited_fraction=slew_limited / max(step * runs, 1),
+        timeouts=ex.timeouts,
+        unfinished=int((~ex.done).sum()),
+        wall_time_s=time.perf_counter() - start,
+    )
