@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 #: Health states owned by the serial link; a driver may add its own (e.g. "sensor_error").
 #: "starting": port open (or being opened) and no bytes yet; "ok": data flowing;
@@ -17,6 +17,14 @@ class CodecError(ValueError):
 
     Every codec raises only subclasses of this; the driver task counts them and resyncs.
     """
+
+
+class FramingError(CodecError):
+    """Bytes discarded while looking for the start of the next line (a resync)."""
+
+
+class ChecksumError(CodecError):
+    """A complete frame whose checksum does not match its contents."""
 
 
 @dataclass
@@ -34,7 +42,18 @@ class DriverHealth:
     reconnects: int = 0
     state: str = "starting"
     rejected: int = 0
+    rejections: dict[str, int] = field(default_factory=dict)
     last_error: str = ""
+
+    def reject(self, reason: str, message: str) -> None:
+        """Count a well-formed sample that was not usable, by ``reason``."""
+        self.rejected += 1
+        self.rejections[reason] = self.rejections.get(reason, 0) + 1
+        self.last_error = message
+
+    def snapshot(self) -> DriverHealth:
+        """A copy to publish, unaffected by later updates."""
+        return replace(self, rejections=dict(self.rejections))
 
 
 class RateMeter:
@@ -61,3 +80,47 @@ def record_good_sample(health: DriverHealth, meter: RateMeter, t_ns: int) -> Non
     health.last_good_ns = t_ns
     health.rate_hz = meter.tick(t_ns)
     health.state = "ok"
+
+
+class LineFramer:
+    """Splits a byte stream into lines, resynchronising on garbage and partial lines.
+
+    A line ends at CR or LF (empty lines are skipped). With ``start_bytes`` a line may only
+    begin with one of them: bytes outside a line are garbage, and a start byte inside a line
+    means the line was cut short, so the partial line is discarded and a new one begins.
+    Over-long lines are discarded whole. Each discard is reported as a :class:`FramingError`.
+    """
+
+    def __init__(self, *, start_bytes: bytes = b"", max_line: int = 256) -> None:
+        self._starts = frozenset(start_bytes)
+        self._max_line = max_line
+        self._line = bytearray()
+        self._skipping = False  # inside garbage or an over-long line, until a boundary
+
+    def feed(self, data: bytes) -> list[bytes | FramingError]:
+        """Return the complete lines (without terminators) and discards found in ``data``."""
+        out: list[bytes | FramingError] = []
+        line = self._line
+        for byte in data:
+            if byte in (0x0D, 0x0A):
+                if line and not self._skipping:
+                    out.append(bytes(line))
+                line.clear()
+                self._skipping = False
+            elif byte in self._starts:
+                if line and not self._skipping:
+                    out.append(FramingError(f"partial line discarded: {bytes(line[:40])!r}"))
+                line[:] = bytes((byte,))
+                self._skipping = False
+            elif self._skipping:
+                continue
+            elif self._starts and not line:
+                out.append(FramingError(f"garbage before line start: {bytes((byte,))!r}"))
+                self._skipping = True
+            else:
+                line.append(byte)
+                if len(line) > self._max_line:
+                    out.append(FramingError(f"line longer than {self._max_line} bytes discarded"))
+                    line.clear()
+                    self._skipping = True
+        return out
