@@ -25,7 +25,7 @@ import numpy as np
 from scipy.linalg import expm, solve_continuous_lyapunov
 
 from algorithms.control import Controller, b_inv, closed_loop_matrix, design_controller
-from algorithms.maneuvers import ALONG_TRACK_END, HEADING_END, Plan
+from algorithms.maneuvers import ALONG_TRACK_END, HEADING_END, Maneuver, Plan, relative
 from algorithms.model import VesselModel
 
 ALONG, CROSS, HEADING = 3, 4, 5
@@ -174,6 +174,97 @@ def termination_map(letter: str, nu_r: np.ndarray) -> np.ndarray | None:
     return T
 
 
+RELINEARIZE_HEADING = 0.01
+RELINEARIZE_SPEED = 0.002
+"""Mean heading (rad) and surge/sway (m/s) errors above which ``linearize="mean"`` steps."""
+
+
+def _force_in_reference(f_global: np.ndarray, psi_r: float) -> np.ndarray:
+    """J(psi_r)^T F: the global mean force in the reference frame (3.49), first two rows."""
+    c, s = np.cos(psi_r), np.sin(psi_r)
+    return np.array([c * f_global[0] + s * f_global[1], -s * f_global[0] + c * f_global[1]])
+
+
+def _local_step(
+    dyn: ManeuverDynamics, nu_r: np.ndarray, mean: np.ndarray, f_body_r: np.ndarray, h: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(mean after h, Phi, Qd) of the error dynamics linearised at the current mean.
+
+    The exact reference-local kinematics are [x, y]' = R(psi_e) [u, v] - [u_r, v_r]
+    + r_r [y, -x] and the force is R(psi_e)^T J(psi_r)^T F; (3.52) keeps their first order
+    at e0 = 0. Far from it (a start from rest, a large velocity step at a transition) the
+    products psi_e u_e matter, so this step takes the Jacobian and the affine residual at
+    the mean, and solves that linear system exactly over h (an exponential Rosenbrock step).
+    """
+    ue, ve, psi = mean[0], mean[1], mean[HEADING]
+    u, v, r_r = nu_r[0] + ue, nu_r[1] + ve, nu_r[2]
+    c, s = np.cos(psi), np.sin(psi)
+    A = dyn.A0.copy()
+    A[ALONG, :] = [c, -s, 0.0, 0.0, r_r, -s * u - c * v]
+    A[CROSS, :] = [s, c, 0.0, -r_r, 0.0, c * u - s * v]
+    fx, fy = f_body_r[0], f_body_r[1]
+    force = np.array([c * fx + s * fy, -s * fx + c * fy, 0.0])
+    A[0, HEADING] += -s * fx + c * fy
+    A[1, HEADING] += -c * fx - s * fy
+    rhs = dyn.A0 @ mean + dyn.d
+    rhs[:3] += force
+    rhs[ALONG] = c * u - s * v - nu_r[0] + r_r * mean[CROSS]
+    rhs[CROSS] = s * u + c * v - nu_r[1] - r_r * mean[ALONG]
+    Z = np.zeros((7, 7))
+    Z[:6, :6] = A
+    Z[:6, 6] = rhs - A @ mean
+    new_mean = (expm(Z * h) @ np.append(mean, 1.0))[:6]
+    Phi, Qd = covariance_propagator(A, dyn.W, h)
+    return new_mean, Phi, Qd
+
+
+def _switch(
+    dyn: ManeuverDynamics,
+    m: Maneuver,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    f_global: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and covariance at the moment the termination criterion fires (3.6.6).
+
+    The executor keeps tracking the maneuver's reference past its planned end (or has left
+    it early) until the along-track position, or the heading, relative to the planned end
+    pose is zero. Here the mean error is propagated by the maneuver's own error dynamics
+    over that time shift (found by three Newton steps), and the vehicle's pose is then
+    expressed relative to the end pose: on a turn the arc travelled during a late switch
+    bends into cross-track error, which the linear map misses. The covariance is carried
+    by the same dynamics over the time shift (transport only when the switch is early),
+    then mapped by ``termination_map`` at that point.
+    """
+    index = ALONG if m.letter in ALONG_TRACK_END else HEADING
+    shift = 0.0
+    start_mean = mean
+    for _ in range(3):
+        ref = m.reference(m.duration + shift)
+        c, s = np.cos(ref[2]), np.sin(ref[2])
+        pose = ref + np.array(
+            [c * mean[ALONG] - s * mean[CROSS], s * mean[ALONG] + c * mean[CROSS], mean[HEADING]]
+        )
+        rel = relative(m.end, pose)
+        rate = m.nu_r[0] + mean[0] if index == ALONG else m.nu_r[2] + mean[2]
+        value = rel[0] if index == ALONG else rel[2]
+        if abs(rate) < 1e-9 or abs(value) < 1e-9:
+            break
+        h = -value / rate
+        f_mid = _force_in_reference(f_global, m.start[2] + m.nu_r[2] * (m.duration + shift))
+        mean = _local_step(dyn, m.nu_r, mean, f_mid, h)[0]
+        shift += h
+    out = mean.copy()
+    out[3:] = rel
+    out[index] = 0.0
+    if abs(shift) > 1e-9:
+        f_mid = _force_in_reference(f_global, m.end[2])
+        _, Phi, Qd = _local_step(dyn, m.nu_r, start_mean, f_mid, shift)
+        cov = Phi @ cov @ Phi.T + (Qd if shift > 0 else 0.0)
+    T_end = termination_map(m.letter, m.nu_r + mean[:3])
+    return out, T_end @ cov @ T_end.T
+
+
 def predict(
     plan: Plan,
     model: VesselModel,
@@ -181,16 +272,24 @@ def predict(
     dt: float = 0.5,
     controllers: tuple[Controller, ...] | None = None,
     W_nu: np.ndarray | None = None,
+    linearize: str = "mean",
 ) -> ErrorPrediction:
     """Algorithm 5 over a whole plan, sampled every ``dt`` within each maneuver.
 
     Samples sit at tau = 0, dt, 2 dt, ... < T_k of every maneuver k (tau = 0 after the
     transition of (3.75)) and one last sample at the plan's end after its termination
     criterion. The mean force is the model's (fU, fV); ``W_nu`` defaults to the model's.
+
+    ``linearize="reference"`` is the thesis's method: one linearisation per maneuver at
+    e0 = 0, closed form (3.74)/(3.65) per step. ``"mean"`` (default) relinearises at the
+    predicted mean wherever it is large (``_local_step``), which the Monte Carlo of the
+    nonlinear plant shows is needed after a start from rest and at large velocity steps.
     """
+    if linearize not in ("mean", "reference"):
+        raise ValueError(f"linearize must be 'mean' or 'reference', got {linearize!r}")
     controllers = plan_controllers(model, plan) if controllers is None else controllers
     W_nu = model.W_nu if W_nu is None else W_nu
-    f_global = np.array([model.param("fU"), model.param("fV"), 0.0])
+    f_global = np.array([model.param("fU"), model.param("fV")])
     dyn_cache: dict[int, ManeuverDynamics] = {}
     step_cache: dict[tuple[int, float], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
@@ -203,24 +302,30 @@ def predict(
         if key not in dyn_cache:
             dyn_cache[key] = maneuver_dynamics(model, ctrl, W_nu)
         dyn = dyn_cache[key]
-        g = np.zeros(6)
-        c, s = np.cos(m.start[2]), np.sin(m.start[2])
-        g[:2] = [c * f_global[0] + s * f_global[1], -s * f_global[0] + c * f_global[1]]
         taus = np.arange(0.0, m.duration - 1e-9, dt)
         for j, tau in enumerate(taus):
             rows.append((k, tau, mean.copy(), cov.copy()))
             h = (taus[j + 1] if j + 1 < len(taus) else m.duration) - tau
-            skey = (key, round(h, 12))
-            if skey not in step_cache:
-                step_cache[skey] = dyn.step(h)
-            Pm, Phi, Qd = step_cache[skey]
-            z = Pm @ np.concatenate([mean, [1.0], g])
-            mean, g = z[:6], z[7:]
+            large = abs(mean[HEADING]) > RELINEARIZE_HEADING or np.max(np.abs(mean[:2])) > (
+                RELINEARIZE_SPEED
+            )
+            if linearize == "mean" and large:
+                f_mid = _force_in_reference(f_global, m.start[2] + m.nu_r[2] * (tau + 0.5 * h))
+                mean, Phi, Qd = _local_step(dyn, m.nu_r, mean, f_mid, h)
+            else:
+                skey = (key, round(h, 12))
+                if skey not in step_cache:
+                    step_cache[skey] = dyn.step(h)
+                Pm, Phi, Qd = step_cache[skey]
+                g = np.zeros(6)
+                g[:2] = _force_in_reference(f_global, m.start[2] + m.nu_r[2] * tau)
+                mean = (Pm @ np.concatenate([mean, [1.0], g]))[:6]
             cov = Phi @ cov @ Phi.T + Qd
         T_end = termination_map(m.letter, m.nu_r)
-        if T_end is not None:
-            mean = T_end @ mean
-            cov = T_end @ cov @ T_end.T
+        if T_end is not None and linearize == "mean":
+            mean, cov = _switch(dyn, m, mean, cov, f_global)
+        elif T_end is not None:
+            mean, cov = T_end @ mean, T_end @ cov @ T_end.T
         if k + 1 < len(plan.maneuvers):
             mean[:3] -= plan.maneuvers[k + 1].nu_r - m.nu_r
     last = plan.maneuvers[-1]
