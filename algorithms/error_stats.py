@@ -261,8 +261,16 @@ def _switch(
         f_mid = _force_in_reference(f_global, m.end[2])
         _, Phi, Qd = _local_step(dyn, m.nu_r, start_mean, f_mid, shift)
         cov = Phi @ cov @ Phi.T + (Qd if shift > 0 else 0.0)
-    T_end = termination_map(m.letter, m.nu_r + mean[:3])
-    return out, T_end @ cov @ T_end.T
+    # The transported errors are in the reference frame at T + shift, turned by r_r shift
+    # from the end pose's frame, in which the criterion is tested and the next maneuver
+    # starts; there the vehicle moves at its velocity turned by its heading relative to it.
+    c, s = np.cos(m.nu_r[2] * shift), np.sin(m.nu_r[2] * shift)
+    to_end = np.eye(6)
+    to_end[ALONG:CROSS + 1, ALONG:CROSS + 1] = [[c, -s], [s, c]]
+    u, v, r = m.nu_r + mean[:3]
+    ch, sh = np.cos(rel[2]), np.sin(rel[2])
+    M = termination_map(m.letter, np.array([ch * u - sh * v, sh * u + ch * v, r])) @ to_end
+    return out, M @ cov @ M.T
 
 
 def predict(

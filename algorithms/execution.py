@@ -8,7 +8,9 @@ pose reaches zero; d and f end when the heading reaches the planned end heading;
 end on time. The along-track and heading checks are armed only near the planned end (within
 half the maneuver, at most ``ARM_WINDOW_S``), so a long turn that passes the end pose's
 line early does not end; a maneuver that overruns its planned duration by ``TIMEOUT_S`` or
-half its duration, whichever is longer, ends anyway and is counted.
+its own duration, whichever is longer, ends anyway and is counted. (A reversal of turn in
+place, f then d, lags its reference by several seconds: the yaw-rate loop without heading
+feedback has a time constant near 4 s.)
 """
 
 from __future__ import annotations
@@ -21,14 +23,14 @@ from algorithms.control import Controller, control_law, wrap_angle
 from algorithms.maneuvers import Plan
 
 ARM_WINDOW_S = 5.0
-TIMEOUT_S = 5.0
+TIMEOUT_S = 10.0
 
 
 def finished(
     letter: str, end: np.ndarray, duration: float, eta: np.ndarray, tau: np.ndarray, rate: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """(ended, timed_out) masks for runs in one maneuver at poses eta (n, 3), times tau (n,)."""
-    timeout = tau >= duration + max(TIMEOUT_S, 0.5 * duration)
+    timeout = tau >= duration + max(TIMEOUT_S, duration)
     armed = tau >= duration - min(0.5 * duration, ARM_WINDOW_S)
     if letter in "abcw":
         along = np.cos(end[2]) * (eta[:, 0] - end[0]) + np.sin(end[2]) * (eta[:, 1] - end[1])
