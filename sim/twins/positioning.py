@@ -16,7 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from drivers.positioning import Baseline, PingStart, RangeReading, grammar
+from drivers.positioning import Baseline, RangeReading, grammar
 from sim.twins.pty_device import PtyDevice
 
 RATED_RANGE_M = 16.0  # beyond this a pilot hears nothing (thesis A.3.1)
@@ -47,7 +47,7 @@ class PositioningTwin:
         self.rate_hz = rate_hz
         self.grammar = grammar(grammar_name)
         self.device = PtyDevice(link_path)
-        self.delivered: deque[RangeReading] = deque(maxlen=10_000)
+        self.delivered: deque[tuple[RangeReading, ...]] = deque(maxlen=10_000)  # per ping
         self.dropped_packets = 0
         self._beacons = itertools.cycle(beacons)
         self._rng = np.random.default_rng(seed)
@@ -75,7 +75,8 @@ class PositioningTwin:
         """Send one ping's lines now, each a radio packet that may be lost."""
         beacon = next(self._beacons)
         x, y = self.truth()
-        self._transmit(self.grammar.encode_ping(beacon), None)
+        self._transmit(self.grammar.encode_ping(beacon))
+        delivered = []
         for pilot, (px, py) in zip(self.baseline.ids, self.baseline.positions, strict=True):
             true_range = math.hypot(x - px, y - py)
             if true_range > RATED_RANGE_M:
@@ -83,14 +84,16 @@ class PositioningTwin:
             measured = max(0.0, true_range + self._rng.normal(0.0, 1.0) * self.range_noise_m)
             reading = RangeReading(pilot, beacon, measured)
             line = self.grammar.encode_range(reading)
-            self._transmit(line, self.grammar.parse(line.rstrip()))
+            if self._transmit(line):
+                delivered.append(self.grammar.parse(line.rstrip()))  # as encoded (rounded)
+        self.delivered.append(tuple(delivered))
 
-    def _transmit(self, packet: bytes, reading: RangeReading | PingStart | None) -> None:
+    def _transmit(self, packet: bytes) -> bool:
+        """Send one radio packet unless the radio loses it; True if it got through."""
         if not packet:
-            return
+            return False
         if self._rng.random() < self.drop_probability:
             self.dropped_packets += 1
-            return
+            return False
         self.device.send(packet)
-        if isinstance(reading, RangeReading):
-            self.delivered.append(reading)
+        return True
