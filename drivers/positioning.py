@@ -15,7 +15,6 @@ and given a covariance from the range noise through the geometry's Jacobian.
 
 from __future__ import annotations
 
-import contextlib
 import math
 import re
 import time
@@ -336,8 +335,7 @@ class PositioningDriver:
                 for item in self._decoder.feed(data):
                     self.handle(item, t_ns)
         finally:
-            with contextlib.suppress(ConnectionError):
-                await self.link.close()
+            await self.link.close()
 
     def handle(self, item: RangeReading | PingStart | CodecError, t_ns: int) -> None:
         """Account for one decoded item received at ``t_ns``; publish a fix when one completes."""
