@@ -1,0 +1,452 @@
+"""`usv learn`: repeated missions in the SITL plant, learning after every maneuver (thesis 5.5).
+
+    usv learn SCENARIO --plan PLAN [--truth TRUTH.toml] [--missions N]
+              [--change "b3*2@mission3"] [--learn b3=0.05] [--png FILE]
+
+Each mission builds the plan on the current estimate, designs its LQR controllers, and runs
+it once on the true plant (``sim.plant``: nonlinear terms, thruster saturation and slew,
+process noise). The learner gets one sample per 1/rate seconds: the finite-difference
+acceleration of the true velocity plus acceleration-measurement noise drawn from the
+vessel's W_s (A.4, scaled by ``--sensor-scale``), with interval means of nu, the applied
+thrust and the heading as regressors. After every maneuver it updates (guarded by the
+controller's closed-loop check) and redesigns the controllers; after the mission it applies
+the posterior adjustment of 4.5 and starts the next mission from there. The table printed
+after each mission has the layout of Tables 5.2-5.4.
+
+TRUTH.toml holds a ``[parameters]`` table with any of the ten parameters that differ from
+the scenario's vessel. ``--change NAME{*,+,=}VALUE@missionK`` alters the truth before
+mission K (repeatable, or comma-separated), and the change stays for later missions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import re
+import tomllib
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from algorithms.control import ControlError, Controller, check_closed_loop
+from algorithms.error_stats import plan_controllers
+from algorithms.execution import PlanExecutor
+from algorithms.learning import (
+    CHANNEL_MASK,
+    LearningData,
+    ParameterEstimate,
+    Posterior,
+    a_priori,
+    end_mission,
+    learn,
+    start_mission,
+)
+from algorithms.maneuvers import Plan, PlanError, PlanItem, build_plan, trim_library
+from algorithms.model import PARAM_INDEX, PARAM_NAMES, ModelError, VesselModel
+from algorithms.plan_io import read_plan_argument
+from algorithms.scenario import Scenario, ScenarioError, load_scenario
+from daemon.errors import UserError
+from sim.plant import Plant, PlantState
+
+ManeuverEnd = Callable[[int, LearningData], tuple[Controller, ...] | None]
+PLANT_DT = 0.02
+"""Integration step of the SITL plant (s); the learning rate must divide its rate."""
+
+
+# ----------------------------------------------------------------- SITL learning data
+
+
+def sitl_learning_runs(
+    plan: Plan,
+    controllers: tuple[Controller, ...],
+    truth: VesselModel,
+    W_s: np.ndarray,
+    *,
+    runs: int,
+    rate_hz: float,
+    seed: int,
+    dt: float = PLANT_DT,
+    control_dt: float = 0.1,
+    on_maneuver_end: ManeuverEnd | None = None,
+) -> list[list[LearningData]]:
+    """Execute ``plan`` ``runs`` times on the true plant; learning data per run and maneuver.
+
+    Samples start at each maneuver's start and cover 1/rate_hz seconds each (a partial
+    interval at the end of a maneuver is dropped). The acceleration of each sample is the
+    true velocity's forward difference plus N(0, diag W_s) measurement noise; the regressors
+    are interval means of nu, the applied thrust (constant over a plant step) and cos/sin
+    psi. With ``on_maneuver_end`` (single run only) the learner sees each maneuver's data
+    as it ends and may return redesigned controllers for the rest of the plan.
+    """
+    steps = round(1.0 / (rate_hz * dt))
+    if steps < 1 or not math.isclose(steps * dt * rate_hz, 1.0, rel_tol=1e-9):
+        raise ValueError(f"learning rate {rate_hz} Hz must divide the plant rate {1 / dt:g} Hz")
+    if on_maneuver_end is not None and runs != 1:
+        raise ValueError("controllers can be redesigned during a run only for a single run")
+    plant_seed, sensor_seed = np.random.SeedSequence(seed).spawn(2)
+    plant = Plant(truth, np.random.default_rng(plant_seed), dt=dt)
+    sensor = np.random.default_rng(sensor_seed)
+    sensor_sd = np.sqrt(np.diag(W_s))
+    state = PlantState.at(runs, plan.start, plan.start_nu)
+    ex = PlanExecutor(plan, controllers, runs)
+    n_man = len(plan.maneuvers)
+    rows: list[list[list[np.ndarray]]] = [[[] for _ in range(n_man)] for _ in range(runs)]
+    out: list[list[LearningData | None]] = [[None] * n_man for _ in range(runs)]
+    nu0 = state.nu.copy()
+    acc = np.zeros((runs, 7))  # integrals of nu (3), force (2), cos psi, sin psi
+    count = np.zeros(runs, dtype=int)
+    ticks = max(1, round(control_dt / dt))
+    tau_cmd = np.zeros((runs, 2))
+    interval = steps * dt
+
+    def flush(i: int, k: int) -> None:
+        block = np.array(rows[i][k]).reshape(-1, 10)
+        data = LearningData(
+            nu=block[:, 0:3], tau=block[:, 3:5], cos_psi=block[:, 5], sin_psi=block[:, 6],
+            accel=block[:, 7:10], dt=np.full(len(block), interval),
+        )
+        out[i][k] = data
+        if on_maneuver_end is not None:
+            new = on_maneuver_end(k, data)
+            if new is not None:
+                ex.controllers = new
+
+    step = 0
+    t_max = 2.0 * plan.duration + 30.0
+    while not ex.done.all() and step * dt < t_max:
+        active = ~ex.done
+        if step % ticks == 0:
+            tau_cmd = np.where(active[:, None], ex.command(state.nu, state.eta), 0.0)
+        nu_b, psi_b = state.nu.copy(), state.eta[:, 2].copy()
+        force, _ = plant.thruster(state, tau_cmd)
+        plant.step(state, force)
+        step += 1
+        psi_a = state.eta[:, 2]
+        acc[:, 0:3] += 0.5 * (nu_b + state.nu) * dt
+        acc[:, 3:5] += force * dt
+        acc[:, 5] += 0.5 * (np.cos(psi_b) + np.cos(psi_a)) * dt
+        acc[:, 6] += 0.5 * (np.sin(psi_b) + np.sin(psi_a)) * dt
+        count[active] += 1
+        k_before = ex.k.copy()
+        switched = ex.advance(dt, state.eta)
+        full = np.flatnonzero(active & (count == steps))
+        if full.size:
+            accel = (state.nu[full] - nu0[full]) / interval
+            accel += sensor.standard_normal((full.size, 3)) * sensor_sd
+            sample = np.hstack([acc[full] / interval, accel])
+            for j, i in enumerate(full):
+                rows[i][k_before[i]].append(sample[j])
+        reset = (active & (count == steps)) | switched
+        nu0[reset], acc[reset], count[reset] = state.nu[reset], 0.0, 0
+        for i in np.flatnonzero(switched):
+            flush(int(i), int(k_before[i]))
+    for i in np.flatnonzero(~ex.done):
+        flush(int(i), int(ex.k[i]))
+    for i in range(runs):
+        for k in range(n_man):
+            if out[i][k] is None:
+                out[i][k] = LearningData(
+                    np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0), np.zeros(0),
+                    np.zeros((0, 3)), np.zeros(0),
+                )
+    return out  # type: ignore[return-value]
+
+
+# ------------------------------------------------------------------------ arguments
+
+_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_CHANGE = re.compile(rf"^(?P<name>\w+)(?P<op>[*+=])(?P<value>{_NUMBER})@mission(?P<k>\d+)$")
+
+
+@dataclass(frozen=True)
+class Change:
+    """A change of one true parameter before a mission: NAME op VALUE @ missionK."""
+
+    name: str
+    op: str
+    value: float
+    mission: int
+
+    def apply(self, beta: np.ndarray) -> np.ndarray:
+        """beta with this change applied."""
+        out = beta.copy()
+        i = PARAM_INDEX[self.name]
+        out[i] = {"*": out[i] * self.value, "+": out[i] + self.value, "=": self.value}[self.op]
+        return out
+
+
+def parse_changes(texts: list[str], missions: int) -> tuple[Change, ...]:
+    """``--change`` arguments, e.g. ``b3*2@mission3`` or ``a33=-0.5@mission2,b3+0.01@mission4``."""
+    changes = []
+    for text in texts:
+        for part in text.split(","):
+            compact = re.sub(r"\s+", "", part)
+            m = _CHANGE.match(compact)
+            if m is None:
+                raise UserError(
+                    f"--change '{part.strip()}' is not NAME*X@missionK, NAME+X@missionK or "
+                    "NAME=X@missionK (e.g. b3*2@mission3)"
+                )
+            name, k = m.group("name"), int(m.group("k"))
+            if name not in PARAM_INDEX:
+                raise UserError(f"--change '{compact}': unknown parameter '{name}'; "
+                                f"known: {', '.join(PARAM_NAMES)}")
+            if not 1 <= k <= missions:
+                raise UserError(f"--change '{compact}': mission {k} is not in 1..{missions}")
+            changes.append(Change(name, m.group("op"), float(m.group("value")), k))
+    return tuple(changes)
+
+
+def parse_learn(text: str) -> dict[str, float]:
+    """``--learn b3=0.05,a33=0.5``: the free parameters and their a priori standard deviations."""
+    out: dict[str, float] = {}
+    for part in text.split(","):
+        name, sep, value = part.strip().partition("=")
+        if not sep or name not in PARAM_INDEX:
+            raise UserError(f"--learn '{part.strip()}' is not NAME=STD with NAME one of "
+                            f"{', '.join(PARAM_NAMES)}")
+        try:
+            sd = float(value)
+        except ValueError:
+            raise UserError(f"--learn '{part.strip()}': '{value}' is not a number") from None
+        if not (sd > 0 and math.isfinite(sd)):
+            raise UserError(f"--learn '{part.strip()}': standard deviation must be > 0")
+        out[name] = sd
+    return out
+
+
+def read_truth(path: Path, vessel: VesselModel) -> np.ndarray:
+    """The true beta: the scenario vessel's, with the ``[parameters]`` of a truth file."""
+    try:
+        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise UserError(f"cannot read truth file {path}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"truth file {path}: not valid TOML ({exc})") from None
+    params = data.get("parameters")
+    if not isinstance(params, dict) or not params:
+        raise UserError(f"truth file {path}: needs a [parameters] table")
+    beta = vessel.beta.copy()
+    for name, value in params.items():
+        if name not in PARAM_INDEX:
+            raise UserError(f"truth file {path}: unknown parameter '{name}'")
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise UserError(f"truth file {path}: '{name}' must be a number")
+        beta[PARAM_INDEX[name]] = float(value)
+    return beta
+
+
+# ------------------------------------------------------------------------- missions
+
+
+@dataclass(frozen=True)
+class MissionRecord:
+    """One mission: the plan flown, the truth, the learner's a priori and posterior, the
+    estimate after each maneuver and the refused updates."""
+
+    mission: int
+    plan: str
+    duration: float
+    truth: np.ndarray
+    prior: ParameterEstimate
+    posterior: Posterior
+    history: tuple[tuple[np.ndarray, np.ndarray], ...]
+    refused: tuple[str, ...]
+
+
+def _closed_loop_check(plan: Plan) -> Callable[[VesselModel], str | None]:
+    nu_refs = {m.letter: m.nu_r for m in plan.maneuvers}
+
+    def check(model: VesselModel) -> str | None:
+        try:
+            check_closed_loop(model, nu_refs)
+        except ControlError as exc:
+            return str(exc)
+        return None
+
+    return check
+
+
+def fly_missions(
+    scenario: Scenario,
+    start_letter: str,
+    items: list[PlanItem],
+    start: np.ndarray | None,
+    truth: np.ndarray,
+    prior_sd: dict[str, float],
+    *,
+    missions: int,
+    changes: tuple[Change, ...] = (),
+    rate_hz: float = 1.0,
+    sensor_scale: float = 1.0,
+    seed: int = 0,
+) -> Iterator[MissionRecord]:
+    """Fly the plan ``missions`` times on the true plant, learning as the daemon does; yields
+    each mission's record as it ends."""
+    vessel = replace(scenario.vessel, W_s=scenario.vessel.W_s * sensor_scale)
+    free = np.zeros(len(PARAM_NAMES), dtype=bool)
+    sd = np.zeros(len(PARAM_NAMES))
+    for name, value in prior_sd.items():
+        free[PARAM_INDEX[name]], sd[PARAM_INDEX[name]] = True, value
+    prior = a_priori(vessel.beta, np.diag(sd**2), free)
+    for mission in range(1, missions + 1):
+        for change in changes:
+            if change.mission == mission:
+                truth = change.apply(truth)
+        try:
+            true_plant = vessel.with_beta(truth)
+            model = vessel.with_beta(prior.beta)
+            plan = build_plan(
+                items, scenario.start if start is None else start,
+                trim_library(model, scenario.U, scenario.R),
+                trim_duration=scenario.trim_duration, goal=scenario.goal,
+                start_letter=start_letter,
+            )
+            controllers = plan_controllers(model, plan)
+        except (ModelError, PlanError, ControlError) as exc:
+            raise UserError(f"mission {mission}: {exc}") from None
+        check = _closed_loop_check(plan)
+        state = {"learner": start_mission(vessel, prior)}
+        history: list[tuple[np.ndarray, np.ndarray]] = []
+        refused: list[str] = []
+
+        def on_end(k: int, data: LearningData, plan=plan, check=check, state=state,
+                   history=history, refused=refused) -> tuple[Controller, ...] | None:
+            update = learn(state["learner"], data, check)
+            state["learner"] = update.learner
+            estimate = update.learner.estimate
+            history.append((estimate.beta, estimate.std))
+            if update.refused is not None:
+                refused.append(f"maneuver {k + 1} ({plan.maneuvers[k].letter}): {update.refused}")
+                return None
+            return plan_controllers(vessel.with_beta(estimate.beta), plan)
+
+        sitl_learning_runs(
+            plan, controllers, true_plant, vessel.W_s, runs=1, rate_hz=rate_hz,
+            seed=seed + mission, on_maneuver_end=on_end,
+        )
+        posterior = end_mission(state["learner"])
+        yield MissionRecord(
+            mission, start_letter + "".join(m.letter for m in plan.maneuvers), plan.duration,
+            truth.copy(), prior, posterior, tuple(history), tuple(refused),
+        )
+        prior = posterior.adjusted
+
+
+def parameter_alpha(posterior: Posterior, name: str) -> float:
+    """alpha applied to one parameter: its channel's (the larger of surge/sway for fU, fV)."""
+    return float(np.nanmax(np.where(CHANNEL_MASK[:, PARAM_INDEX[name]], posterior.alpha, np.nan)))
+
+
+def format_record(record: MissionRecord) -> str:
+    """Rows of Tables 5.2-5.4 for one mission, one per free parameter, plus refusals."""
+    lines = []
+    names = [n for n in PARAM_NAMES if record.prior.free[PARAM_INDEX[n]]]
+    for j, name in enumerate(names):
+        i = PARAM_INDEX[name]
+        post = record.posterior
+        head = (f"{record.mission:>7} {record.plan:<14} {record.duration:6.1f}" if j == 0
+                else " " * 29)
+        lines.append(
+            f"{head} {name:<5} {record.prior.beta[i]:>9.4g} {record.prior.std[i]:>9.3g} "
+            f"{post.adjusted.beta[i]:>9.4g} {post.adjusted.std[i]:>9.3g} "
+            f"{parameter_alpha(post, name):>7.3g} {record.truth[i]:>9.4g}"
+        )
+    lines += [f"{'':>7} refused update, {reason}" for reason in record.refused]
+    return "\n".join(lines)
+
+
+TABLE_HEADER = (
+    f"{'Mission':>7} {'Motion plan':<14} {'T (s)':>6} {'Param':<5} {'beta_0':>9} "
+    f"{'sd_0':>9} {'beta_N':>9} {'sd_N':>9} {'alpha':>7} {'truth':>9}"
+)
+
+
+def plot_missions(records: list[MissionRecord], path: Path) -> None:
+    """Estimates after every maneuver with one-sigma bands against the truth (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [n for n in PARAM_NAMES if records[0].prior.free[PARAM_INDEX[n]]]
+    fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.6 * len(names)), squeeze=False)
+    for ax, name in zip(axes[:, 0], names, strict=True):
+        i = PARAM_INDEX[name]
+        x0 = 0
+        for rec in records:
+            beta = np.r_[rec.prior.beta[i], [b[i] for b, _ in rec.history]]
+            std = np.r_[rec.prior.std[i], [s[i] for _, s in rec.history]]
+            x = np.arange(x0, x0 + len(beta))
+            ax.plot(x, beta, "b.-", lw=1)
+            ax.fill_between(x, beta - std, beta + std, color="b", alpha=0.2, lw=0)
+            ax.plot([x[0], x[-1]], [rec.truth[i]] * 2, "k--", lw=1)
+            ax.axvline(x0, color="0.7", lw=0.8)
+            ax.text(x0, 1.0, f" mission {rec.mission}", transform=ax.get_xaxis_transform(),
+                    va="top", fontsize=8)
+            x0 += len(beta)
+        ax.set_ylabel(name)
+    axes[-1, 0].set_xlabel("maneuvers (estimate after each; mission starts marked)")
+    fig.suptitle("Learned parameters (blue, one-sigma band) and the truth (dashed)")
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add `usv learn`."""
+    p = subparsers.add_parser(
+        "learn", help="fly a plan repeatedly in the SITL plant and learn the model",
+        description=__doc__.split("\n\n")[0],
+    )
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--plan", required=True, help="plan string (e.g. ecaabaw) or JSON plan file")
+    p.add_argument("--truth", type=Path, help="TOML with a [parameters] table of true values")
+    p.add_argument("--missions", type=int, default=4, help="number of missions (default 4)")
+    p.add_argument("--change", action="append", default=[],
+                   help="change the truth before a mission, e.g. b3*2@mission3")
+    p.add_argument("--learn", default="b3=0.05",
+                   help="free parameters and a priori std, e.g. b3=0.05,a33=0.5 (5.5.1)")
+    p.add_argument("--rate", type=float, default=1.0, help="learning samples per second")
+    p.add_argument("--sensor-scale", type=float, default=1.0,
+                   help="multiplies the vessel's acceleration-measurement noise W_s (A.4)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--png", type=Path, help="write a plot of the estimates to this file")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run `usv learn`."""
+    if args.missions < 1:
+        raise UserError("--missions must be at least 1")
+    if not (args.rate > 0 and math.isfinite(args.rate)):
+        raise UserError("--rate must be a positive number of samples per second")
+    if not (args.sensor_scale >= 0 and math.isfinite(args.sensor_scale)):
+        raise UserError("--sensor-scale must be a number >= 0")
+    try:
+        scenario = load_scenario(args.scenario)
+        start_letter, items, start = read_plan_argument(args.plan)
+    except (ScenarioError, PlanError) as exc:
+        raise UserError(str(exc)) from None
+    prior_sd = parse_learn(args.learn)
+    changes = parse_changes(args.change, args.missions)
+    truth = scenario.vessel.beta if args.truth is None else read_truth(args.truth,
+                                                                      scenario.vessel)
+    steps = round(1.0 / (args.rate * PLANT_DT))
+    if steps < 1 or not math.isclose(steps * PLANT_DT * args.rate, 1.0, rel_tol=1e-9):
+        raise UserError(f"--rate {args.rate:g} must divide the plant's {1 / PLANT_DT:g} Hz")
+    print(TABLE_HEADER, flush=True)
+    records = []
+    for record in fly_missions(
+        scenario, start_letter, items, start, truth, prior_sd, missions=args.missions,
+        changes=changes, rate_hz=args.rate, sensor_scale=args.sensor_scale, seed=args.seed,
+    ):
+        print(format_record(record), flush=True)
+        records.append(record)
+    if args.png is not None:
+        plot_missions(records, args.png)
+        print(f"wrote {args.png}")
+    return 0
