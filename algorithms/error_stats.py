@@ -18,13 +18,21 @@ cross-track error that an early or late switch on a turn creates.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 from scipy.linalg import expm, solve_continuous_lyapunov
 
-from algorithms.control import Controller, b_inv, closed_loop_matrix, design_controller
+from algorithms.control import (
+    ControlError,
+    Controller,
+    b_inv,
+    closed_loop_margin,
+    closed_loop_matrix,
+    design_controller,
+)
 from algorithms.maneuvers import ALONG_TRACK_END, HEADING_END, Maneuver, Plan, relative
 from algorithms.model import VesselModel
 
@@ -60,6 +68,33 @@ def covariance_propagator(A0: np.ndarray, W: np.ndarray, h: float) -> tuple[np.n
     return Phi, Phi_half @ Qd_half @ Phi_half.T + Qd_half
 
 
+def affine_propagator(
+    A: np.ndarray, W: np.ndarray, c: np.ndarray, h: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Phi = e^{A h}, Qd and g = int_0^h e^{A s} c ds for e' = A e + c + w, in one exponential.
+
+    The block-triangular matrix [[0, 0, c^T], [0, -A, W], [0, 0, A^T]] (Van Loan) holds
+    int c^T e^{A^T s} ds in its first row, e^{-A h} Qd... in its middle and e^{A^T h} last,
+    so a step costs one 13x13 exponential. Long steps on fast dynamics, where e^{-A h}
+    loses precision, go through ``covariance_propagator`` instead.
+    """
+    n = A.shape[0]
+    if h * np.abs(A).sum(axis=0).max() > 20.0:
+        Phi, Qd = covariance_propagator(A, W, h)
+        Z = np.zeros((n + 1, n + 1))
+        Z[:n, :n], Z[:n, n] = A, c
+        return Phi, Qd, expm(Z * h)[:n, n]
+    N = np.zeros((2 * n + 1, 2 * n + 1))
+    N[0, n + 1:] = c
+    N[1:n + 1, 1:n + 1] = -A
+    N[1:n + 1, n + 1:] = W
+    N[n + 1:, n + 1:] = A.T
+    E = expm(N * h)
+    Phi = E[n + 1:, n + 1:].T
+    Qd = Phi @ E[1:n + 1, n + 1:]
+    return Phi, 0.5 * (Qd + Qd.T), E[0, n + 1:]
+
+
 def covariance_at(A0: np.ndarray, W: np.ndarray, Sigma0: np.ndarray, t: float) -> np.ndarray:
     """Sigma0(t) of (3.62) from Sigma0(0) after time t within one maneuver."""
     Phi, Qd = covariance_propagator(A0, W, t)
@@ -89,6 +124,14 @@ class ManeuverDynamics:
         Phi, Qd = covariance_propagator(self.A0, self.W, h)
         return self.mean_propagator(h), Phi, Qd
 
+    def integrator(self, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """(e^{A0 h}, int_0^h e^{A0 s} ds): the exponential integrator of a constant input."""
+        Z = np.zeros((12, 12))
+        Z[:6, :6] = self.A0
+        Z[:6, 6:] = np.eye(6)
+        E = expm(Z * h)
+        return E[:6, :6], E[:6, 6:]
+
 
 def maneuver_dynamics(model: VesselModel, ctrl: Controller, W_nu: np.ndarray) -> ManeuverDynamics:
     """A0 (3.52), d (3.72), S1 and the noise of (3.61) for one maneuver's controller."""
@@ -105,13 +148,23 @@ def maneuver_dynamics(model: VesselModel, ctrl: Controller, W_nu: np.ndarray) ->
 
 
 def plan_controllers(model: VesselModel, plan: Plan) -> tuple[Controller, ...]:
-    """One LQR controller per maneuver, designed once per distinct (letter, nu_r)."""
+    """One LQR controller per maneuver, designed once per distinct (letter, nu_r).
+
+    Raises ControlError when a maneuver's closed loop around ``model`` is not stable.
+    """
     cache: dict[tuple, Controller] = {}
     out = []
     for m in plan.maneuvers:
         key = (m.letter, *np.round(m.nu_r, 12))
         if key not in cache:
-            cache[key] = design_controller(model, m.nu_r, m.position_feedback)
+            ctrl = design_controller(model, m.nu_r, m.position_feedback)
+            margin = closed_loop_margin(model, ctrl)
+            if not margin < 0.0:
+                raise ControlError(
+                    f"closed loop of maneuver '{m.letter}' is unstable "
+                    f"(pole real part {margin:.3g})"
+                )
+            cache[key] = ctrl
         out.append(cache[key])
     return tuple(out)
 
@@ -185,37 +238,100 @@ def _force_in_reference(f_global: np.ndarray, psi_r: float) -> np.ndarray:
     return np.array([c * f_global[0] + s * f_global[1], -s * f_global[0] + c * f_global[1]])
 
 
-def _local_step(
-    dyn: ManeuverDynamics, nu_r: np.ndarray, mean: np.ndarray, f_body_r: np.ndarray, h: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(mean after h, Phi, Qd) of the error dynamics linearised at the current mean.
+def _jacobian(dyn: ManeuverDynamics, nu_r: np.ndarray, mean: np.ndarray, f_ref: np.ndarray
+              ) -> np.ndarray:
+    """Jacobian of the exact error dynamics at ``mean``.
 
     The exact reference-local kinematics are [x, y]' = R(psi_e) [u, v] - [u_r, v_r]
     + r_r [y, -x] and the force is R(psi_e)^T J(psi_r)^T F; (3.52) keeps their first order
     at e0 = 0. Far from it (a start from rest, a large velocity step at a transition) the
-    products psi_e u_e matter, so this step takes the Jacobian and the affine residual at
-    the mean, and solves that linear system exactly over h (an exponential Rosenbrock step).
+    products psi_e u_e matter.
     """
-    ue, ve, psi = mean[0], mean[1], mean[HEADING]
-    u, v, r_r = nu_r[0] + ue, nu_r[1] + ve, nu_r[2]
-    c, s = np.cos(psi), np.sin(psi)
+    psi = float(mean[HEADING])
+    u, v, r_r = float(nu_r[0] + mean[0]), float(nu_r[1] + mean[1]), float(nu_r[2])
+    c, s = math.cos(psi), math.sin(psi)
+    fx, fy = float(f_ref[0]), float(f_ref[1])
     A = dyn.A0.copy()
-    A[ALONG, :] = [c, -s, 0.0, 0.0, r_r, -s * u - c * v]
-    A[CROSS, :] = [s, c, 0.0, -r_r, 0.0, c * u - s * v]
-    fx, fy = f_body_r[0], f_body_r[1]
-    force = np.array([c * fx + s * fy, -s * fx + c * fy, 0.0])
+    A[ALONG] = (c, -s, 0.0, 0.0, r_r, -s * u - c * v)
+    A[CROSS] = (s, c, 0.0, -r_r, 0.0, c * u - s * v)
     A[0, HEADING] += -s * fx + c * fy
     A[1, HEADING] += -c * fx - s * fy
-    rhs = dyn.A0 @ mean + dyn.d
-    rhs[:3] += force
-    rhs[ALONG] = c * u - s * v - nu_r[0] + r_r * mean[CROSS]
-    rhs[CROSS] = s * u + c * v - nu_r[1] - r_r * mean[ALONG]
-    Z = np.zeros((7, 7))
-    Z[:6, :6] = A
-    Z[:6, 6] = rhs - A @ mean
-    new_mean = (expm(Z * h) @ np.append(mean, 1.0))[:6]
-    Phi, Qd = covariance_propagator(A, dyn.W, h)
-    return new_mean, Phi, Qd
+    return A
+
+
+def _local_step(
+    dyn: ManeuverDynamics, nu_r: np.ndarray, mean: np.ndarray, f_ref: np.ndarray, h: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Phi, Qd, g) of the dynamics linearised at ``mean``: e(h) = Phi e(0) + g exactly for
+    that linear system (an exponential Rosenbrock step)."""
+    A = _jacobian(dyn, nu_r, mean, f_ref)
+    rhs = dyn.A0 @ mean + dyn.d + _remainder(nu_r, mean, f_ref)
+    rhs[:2] += f_ref
+    return affine_propagator(A, dyn.W, rhs - A @ mean, h)
+
+
+def _remainder(nu_r: np.ndarray, mean: np.ndarray, f_ref: np.ndarray) -> np.ndarray:
+    """What the exact error dynamics add to A0 e + d + J1^T F at ``mean``: the force's
+    rotation by psi_e and the kinematics beyond first order (see ``_jacobian``)."""
+    ue, ve, psi = float(mean[0]), float(mean[1]), float(mean[HEADING])
+    ur, vr = float(nu_r[0]), float(nu_r[1])
+    c, s = math.cos(psi), math.sin(psi)
+    u, v = ur + ue, vr + ve
+    fx, fy = float(f_ref[0]), float(f_ref[1])
+    return np.array([
+        c * fx + s * fy - fx,
+        -s * fx + c * fy - fy,
+        0.0,
+        c * u - s * v - ur - ue + vr * psi,
+        s * u + c * v - vr - ve - ur * psi,
+        0.0,
+    ])
+
+
+def _batch_covariance_steps(
+    A: np.ndarray, W: np.ndarray, h: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(Phi, Qd) of (3.62) for a stack of short steps, by one batched Van Loan exponential."""
+    n = A.shape[-1]
+    N = np.zeros((len(A), 2 * n, 2 * n))
+    N[:, :n, :n] = -A
+    N[:, :n, n:] = W
+    N[:, n:, n:] = np.transpose(A, (0, 2, 1))
+    E = expm(N * h[:, None, None])
+    Phi = np.transpose(E[:, n:, n:], (0, 2, 1))
+    Qd = Phi @ E[:, :n, n:]
+    return Phi, 0.5 * (Qd + np.transpose(Qd, (0, 2, 1)))
+
+
+def _midpoint_step(
+    dyn: ManeuverDynamics,
+    m: Maneuver,
+    mean: np.ndarray,
+    tau: float,
+    h: float,
+    f_global: np.ndarray,
+    cache: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean after h by the exponential midpoint rule on the exact error dynamics, and the
+    Jacobian at the midpoint for the covariance step.
+
+    e(h) = e^{A0 h} e + int e^{A0 s} ds (d + J1^T F + N(e_mid)), with the remainder N of the
+    exact dynamics (``_remainder``) taken at a predicted midpoint: second order in h, and it
+    reuses the maneuver's cached propagators instead of an exponential per step.
+    """
+    f_mid = _force_in_reference(f_global, m.start[2] + m.nu_r[2] * (tau + 0.5 * h))
+    forcing = dyn.d.copy()
+    forcing[:2] += f_mid
+    props = []
+    for length in (0.5 * h, h):
+        ckey = (id(dyn), round(length, 12))
+        if ckey not in cache:
+            cache[ckey] = dyn.integrator(length)
+        props.append(cache[ckey])
+    (Phi_half, Gam_half), (Phi, Gam) = props
+    e_mid = Phi_half @ mean + Gam_half @ (forcing + _remainder(m.nu_r, mean, f_mid))
+    new_mean = Phi @ mean + Gam @ (forcing + _remainder(m.nu_r, e_mid, f_mid))
+    return new_mean, _jacobian(dyn, m.nu_r, e_mid, f_mid)
 
 
 def _switch(
@@ -252,14 +368,15 @@ def _switch(
             break
         h = -value / rate
         f_mid = _force_in_reference(f_global, m.start[2] + m.nu_r[2] * (m.duration + shift))
-        mean = _local_step(dyn, m.nu_r, mean, f_mid, h)[0]
+        Phi, _, g = _local_step(dyn, m.nu_r, mean, f_mid, h)
+        mean = Phi @ mean + g
         shift += h
     out = mean.copy()
     out[3:] = rel
     out[index] = 0.0
     if abs(shift) > 1e-9:
         f_mid = _force_in_reference(f_global, m.end[2])
-        _, Phi, Qd = _local_step(dyn, m.nu_r, start_mean, f_mid, shift)
+        Phi, Qd, _ = _local_step(dyn, m.nu_r, start_mean, f_mid, shift)
         cov = Phi @ cov @ Phi.T + (Qd if shift > 0 else 0.0)
     # The transported errors are in the reference frame at T + shift, turned by r_r shift
     # from the end pose's frame, in which the criterion is tested and the next maneuver
@@ -300,6 +417,7 @@ def predict(
     f_global = np.array([model.param("fU"), model.param("fV")])
     dyn_cache: dict[int, ManeuverDynamics] = {}
     step_cache: dict[tuple[int, float], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    int_cache: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
 
     mean = np.zeros(6)
     mean[:3] = plan.start_nu - plan.maneuvers[0].nu_r
@@ -311,23 +429,34 @@ def predict(
             dyn_cache[key] = maneuver_dynamics(model, ctrl, W_nu)
         dyn = dyn_cache[key]
         taus = np.arange(0.0, m.duration - 1e-9, dt)
-        for j, tau in enumerate(taus):
-            rows.append((k, tau, mean.copy(), cov.copy()))
-            h = (taus[j + 1] if j + 1 < len(taus) else m.duration) - tau
+        steps = np.diff(np.append(taus, m.duration))
+        first_row = len(rows)
+        local: dict[int, np.ndarray] = {}
+        for j, (tau, h) in enumerate(zip(taus, steps, strict=True)):
+            rows.append([k, tau, mean.copy(), None])
             large = abs(mean[HEADING]) > RELINEARIZE_HEADING or np.max(np.abs(mean[:2])) > (
                 RELINEARIZE_SPEED
             )
             if linearize == "mean" and large:
-                f_mid = _force_in_reference(f_global, m.start[2] + m.nu_r[2] * (tau + 0.5 * h))
-                mean, Phi, Qd = _local_step(dyn, m.nu_r, mean, f_mid, h)
+                mean, local[j] = _midpoint_step(dyn, m, mean, tau, h, f_global, int_cache)
             else:
                 skey = (key, round(h, 12))
                 if skey not in step_cache:
                     step_cache[skey] = dyn.step(h)
-                Pm, Phi, Qd = step_cache[skey]
                 g = np.zeros(6)
                 g[:2] = _force_in_reference(f_global, m.start[2] + m.nu_r[2] * tau)
-                mean = (Pm @ np.concatenate([mean, [1.0], g]))[:6]
+                mean = (step_cache[skey][0] @ np.concatenate([mean, [1.0], g]))[:6]
+        if local:
+            index = sorted(local)
+            batch = _batch_covariance_steps(np.array([local[j] for j in index]), dyn.W,
+                                            steps[index])
+            local_cov = dict(zip(index, zip(*batch, strict=True), strict=True))
+        for j, h in enumerate(steps):
+            rows[first_row + j][3] = cov.copy()
+            if j in local:
+                Phi, Qd = local_cov[j]
+            else:
+                Phi, Qd = step_cache[(key, round(h, 12))][1:]
             cov = Phi @ cov @ Phi.T + Qd
         T_end = termination_map(m.letter, m.nu_r)
         if T_end is not None and linearize == "mean":

@@ -12,6 +12,7 @@ A scenario is a TOML file::
     nominal_yaw_rate_deg = 9.0       # R, deg/s
     trim_duration = 5.0              # s
     mean_force = [0.0, 0.0]          # optional (fU, fV) of the true environment
+    actuator = "limited"             # or "ideal": no thrust saturation, no servo slew
 
     [[obstacles]]
     polygon = [[2.0, 1.0], [4.0, 1.0], [4.0, 3.0], [2.0, 3.0]]
@@ -24,14 +25,14 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from shapely.geometry import Polygon
 
 from algorithms.maneuvers import Plan, PlanItem, Trim, build_plan, trim_library
-from algorithms.model import PARAM_INDEX, ModelError, VesselModel, load_vessel
+from algorithms.model import PARAM_INDEX, ActuatorLimits, ModelError, VesselModel, load_vessel
 
 
 class ScenarioError(ValueError):
@@ -124,6 +125,11 @@ def scenario_from_dict(data: dict, where: str, base: Path) -> Scenario:
         beta = vessel.beta.copy()
         beta[[PARAM_INDEX["fU"], PARAM_INDEX["fV"]]] = _point(data, "mean_force", where, 2)
         vessel = vessel.with_beta(beta)
+    actuator = data.get("actuator", "limited")
+    if actuator == "ideal":
+        vessel = replace(vessel, limits=ActuatorLimits(np.inf, np.pi, np.inf))
+    elif actuator != "limited":
+        raise ScenarioError(f"{where}: 'actuator' must be \"limited\" or \"ideal\"")
     start = _point(data, "start", where, 3)
     start[2] = math.radians(start[2])
     goal = _point(data, "goal", where, 2)

@@ -82,26 +82,32 @@ def run_plan(
     t_max = 2.0 * plan.duration + 30.0
     step = 0
 
+    durations = np.array([m.duration for m in plan.maneuvers])
+    at_end = sample_tau >= durations[sample_k] - 1e-9
+
     def record() -> None:
         while True:
             pending = next_j < n_samples
             j = np.minimum(next_j, n_samples - 1)
-            due = pending & (
-                ex.done
-                | (ex.k > sample_k[j])
-                | ((ex.k == sample_k[j]) & (ex.tau >= sample_tau[j] - 1e-9))
-            )
+            here = (ex.k == sample_k[j]) & (ex.tau >= sample_tau[j] - 1e-9)
+            passed = ex.done | (ex.k > sample_k[j])
+            due = pending & (here | passed)
             if not due.any():
                 return
-            idx = np.flatnonzero(due)
+            # A run already past the sample point (it ended the maneuver early) has no
+            # state there: NaN, left out of the statistics. At the plan's end every run
+            # is compared with the end pose, where its termination criterion put it.
+            take = due & (here | (ex.done & at_end[j]))
+            idx = np.flatnonzero(take)
             for i in np.unique(ex.k[idx]):
                 sel = idx[ex.k[idx] == i]
                 m = plan.maneuvers[i]
+                tau_ref = np.where(ex.done[sel], m.duration, ex.tau[sel])
                 e0[sel, next_j[sel]] = reference_local_error(
-                    state.nu[sel], state.eta[sel], m.nu_r, m.reference(ex.tau[sel])
+                    state.nu[sel], state.eta[sel], m.nu_r, m.reference(tau_ref)
                 )
                 pose[sel, next_j[sel]] = state.eta[sel]
-            next_j[idx] += 1
+            next_j[due] += 1
 
     record()
     while not ex.done.all() and step * dt < t_max:
@@ -118,7 +124,7 @@ def run_plan(
         ex.advance(dt, state.eta)
         record()
         if step % 5 == 0:
-            track.append(state.eta[:keep].copy())
+            track.append(np.where(ex.done[:keep, None], np.nan, state.eta[:keep]))
     return MonteCarloResult(
         e0=e0,
         pose=pose,

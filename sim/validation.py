@@ -7,7 +7,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from algorithms.error_stats import ALONG, CROSS, HEADING, ErrorPrediction
-from algorithms.maneuvers import Plan
 from sim.montecarlo import MonteCarloResult
 
 COMPONENTS = {"along": ALONG, "cross": CROSS, "heading": HEADING}
@@ -19,6 +18,7 @@ class Agreement:
 
     component: str
     samples: int
+    excluded: int
     worst_std_ratio: float
     worst_mean_gap: float
     at_time_std: float
@@ -26,36 +26,37 @@ class Agreement:
 
 
 def compare(
-    plan: Plan,
     pred: ErrorPrediction,
     mc: MonteCarloResult,
     component: str,
     *,
     floor: float,
-    end_margin: float = 0.25,
+    max_missing: float = 0.01,
 ) -> Agreement:
     """Worst |sd_pred / sd_mc - 1| and worst |mean_pred - mean_mc| / sd_mc of a component.
 
     Samples count where the Monte Carlo standard deviation is above ``floor`` (near-zero
     spreads, such as right after a termination criterion zeroes a component, have no
-    meaningful ratio) and not within ``end_margin`` seconds before a maneuver's planned end,
-    where runs that switched early are compared against the next maneuver.
+    meaningful ratio) and where at most ``max_missing`` of the runs are missing: near a
+    maneuver's end the runs that have already switched are not in the sample, and the
+    rest are a biased subset.
     """
     i = COMPONENTS[component]
     sd_mc = mc.std()[:, i]
     mean_mc = mc.mean()[:, i]
     sd_p = pred.std(i)
-    T = np.array([m.duration for m in plan.maneuvers])[pred.maneuver]
-    near_end = (pred.tau > T - end_margin) & (pred.tau < T)
-    use = (sd_mc > floor) & ~near_end & np.isfinite(sd_mc)
+    missing = np.mean(np.isnan(mc.e0[:, :, i]), axis=0)
+    use = (sd_mc > floor) & (missing <= max_missing)
     if not use.any():
-        return Agreement(component, 0, 0.0, 0.0, float("nan"), float("nan"))
+        return Agreement(component, 0, int(np.sum(missing > max_missing)), 0.0, 0.0,
+                         float("nan"), float("nan"))
     std_ratio = np.abs(sd_p[use] / sd_mc[use] - 1.0)
     mean_gap = np.abs(pred.mean[use, i] - mean_mc[use]) / sd_mc[use]
     t = pred.t[use]
     return Agreement(
         component,
         int(use.sum()),
+        int(np.sum(missing > max_missing)),
         float(std_ratio.max()),
         float(mean_gap.max()),
         float(t[np.argmax(std_ratio)]),

@@ -1,0 +1,84 @@
+"""Predicted error statistics against a Monte Carlo of the nonlinear plant (issue 2).
+
+For each validation scenario: the prediction (relinearised at the mean, and the thesis's
+single linearisation for comparison) beside a RUNS-run Monte Carlo of the true plant,
+the worst disagreement of each error component, and the speed ratio measured in this
+process. Then the same plan on the vessel's real actuator (thrust limit, 95 deg/s servo),
+which the predictions do not model.
+
+    .venv/bin/python benchmarks/error_prediction.py [RUNS]      (default 10000)
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from algorithms.error_stats import plan_controllers, predict
+from algorithms.model import load_vessel
+from algorithms.plan_io import format_plan, parse_plan
+from algorithms.scenario import load_scenario
+from sim.montecarlo import run_plan
+from sim.validation import COMPONENTS, compare
+
+CASES = [
+    ("scenarios/eccbaw.toml", "eccbaw"),
+    ("scenarios/reverse.toml", "ehhdhh"),
+    ("scenarios/waypoints.toml", "ew(3,2)w(6,0)w"),
+]
+
+
+def time_prediction(plan, vessel, repeats: int = 30) -> float:
+    """Median wall time of one prediction, in seconds."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        predict(plan, vessel)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
+def report(pred, mc, label: str) -> None:
+    cells = []
+    for name, index in COMPONENTS.items():
+        a = compare(pred, mc, name, floor=0.1 * float(pred.std(index).max()))
+        cells.append(f"{name} sd {a.worst_std_ratio:5.1%} mean {a.worst_mean_gap:4.2f}")
+    print(f"  {label:<22s} " + " | ".join(cells))
+
+
+def main(runs: int) -> None:
+    print(f"worst |sd_pred/sd_mc - 1| and worst |mean_pred - mean_mc|/sd_mc, {runs} runs")
+    for path, text in CASES:
+        scenario = load_scenario(path)
+        plan = scenario.plan(*parse_plan(text))
+        vessel = scenario.vessel
+        ctrls = plan_controllers(vessel, plan)
+        pred = predict(plan, vessel)
+        thesis = predict(plan, vessel, linearize="reference")
+        mc = run_plan(plan, ctrls, vessel, runs=runs, samples=(pred.maneuver, pred.tau), seed=7)
+        t_pred = time_prediction(plan, vessel)
+        print(f"\n{scenario.name}: {format_plan(plan)} ({plan.duration:.1f} s)")
+        report(pred, mc, "prediction")
+        report(thesis, mc, "thesis linearisation")
+        linear = replace(vessel, plant=replace(vessel.plant, du2=0.0, dv2=0.0, dvr=0.0, drv=0.0,
+                                               dr2=0.0))
+        mc_lin = run_plan(plan, ctrls, linear, runs=runs, samples=(pred.maneuver, pred.tau),
+                          seed=7)
+        report(pred, mc_lin, "vs plant w/o quad drag")
+        print(f"  prediction {1e3 * t_pred:.1f} ms, Monte Carlo {mc.wall_time_s:.1f} s: "
+              f"ratio {mc.wall_time_s / t_pred:,.0f}x (per 40 s of plan: "
+              f"{mc.wall_time_s / t_pred * 40 / plan.duration:,.0f}x... for the same plan the "
+              "ratio is what counts)")
+        real = replace(vessel, limits=load_vessel().limits)
+        mc_real = run_plan(plan, ctrls, real, runs=min(runs, 2000),
+                           samples=(pred.maneuver, pred.tau), seed=7)
+        report(pred, mc_real, "real actuator")
+        print(f"  real actuator: thrust saturated {mc_real.saturated_fraction:.1%} of commands, "
+              f"servo slew-limited {mc_real.slew_limited_fraction:.1%} of steps")
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 10000)

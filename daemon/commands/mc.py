@@ -1,0 +1,76 @@
+"""`usv mc`: a Monte Carlo of the nonlinear plant executing a plan, beside the prediction."""
+
+from __future__ import annotations
+
+import argparse
+
+from algorithms.error_stats import plan_controllers, predict
+from algorithms.plan_io import format_plan, plan_to_json
+from daemon.commands._shared import add_scenario_and_plan, load_scenario_and_plan, write_json
+from daemon.commands.predict import prediction_json
+from daemon.errors import UserError
+from sim.montecarlo import run_plan
+from sim.validation import COMPONENTS, compare
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the `mc` subcommand."""
+    p = sub.add_parser("mc", help="Monte Carlo of the true plant against the prediction")
+    add_scenario_and_plan(p)
+    p.add_argument("--runs", type=int, default=1000, help="number of runs (default 1000)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--dt", type=float, default=0.5, help="sample interval in seconds")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the Monte Carlo, print the agreement with the prediction, write PNG and JSON."""
+    if args.runs < 2:
+        raise UserError(f"--runs must be at least 2, got {args.runs}")
+    if not round(args.dt / 0.02, 9).is_integer():
+        raise UserError(f"--dt must be a multiple of the 0.02 s integration step, got {args.dt}")
+    scenario, plan = load_scenario_and_plan(args)
+    pred = predict(plan, scenario.vessel, dt=args.dt)
+    mc = run_plan(
+        plan,
+        plan_controllers(scenario.vessel, plan),
+        scenario.vessel,
+        runs=args.runs,
+        samples=(pred.maneuver, pred.tau),
+        seed=args.seed,
+    )
+    print(f"plan {format_plan(plan)}: {args.runs} runs in {mc.wall_time_s:.2f} s")
+    print(
+        f"thrust saturated {100 * mc.saturated_fraction:.1f}% of commands, servo slew-limited "
+        f"{100 * mc.slew_limited_fraction:.1f}% of steps, {mc.timeouts} maneuver timeouts, "
+        f"{mc.unfinished} runs unfinished"
+    )
+    agreement = {}
+    for name in COMPONENTS:
+        peak = float(pred.std(COMPONENTS[name]).max())
+        a = compare(pred, mc, name, floor=0.1 * peak)
+        agreement[name] = a.__dict__
+        print(
+            f"{name:8s} worst |sd ratio - 1| {a.worst_std_ratio:6.1%} at {a.at_time_std:5.1f} s,"
+            f" worst |mean gap|/sd {a.worst_mean_gap:5.2f} at {a.at_time_mean:5.1f} s"
+            f" ({a.samples} samples, {a.excluded} near switches left out)"
+        )
+    if args.json:
+        write_json(args.json, {
+            "scenario": scenario.name,
+            "plan": plan_to_json(plan),
+            "runs": args.runs,
+            "seed": args.seed,
+            "predicted": prediction_json(pred),
+            "measured": {"mean_e0": mc.mean().tolist(), "std_e0": mc.std().tolist()},
+            "agreement": agreement,
+            "saturated_fraction": mc.saturated_fraction,
+            "slew_limited_fraction": mc.slew_limited_fraction,
+        })
+    if args.png:
+        from daemon.plots import plot_prediction
+
+        title = f"{scenario.name}: {format_plan(plan)}, {args.runs} Monte Carlo runs"
+        plot_prediction(args.png, scenario, plan, pred, title, mc=mc)
+        print(f"wrote {args.png}")
+    return 0
