@@ -2,8 +2,9 @@
 
 Each command module exposes ``register(subparsers)``, which adds its parser and sets
 ``func`` to a callable taking the parsed arguments and returning an exit code. Errors the
-user can fix (a bad scenario, a plan that does not parse) are reported as one line on
-stderr with exit code 2; nothing else is caught here.
+user can fix (``daemon.errors.USER_ERRORS``: a bad scenario, a plan that does not parse, a
+vessel that cannot be controlled) are reported as one line on stderr with exit code 2;
+nothing else is caught here.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import sys
 from collections.abc import Sequence
 
 from daemon import commands
-from daemon.errors import UserError
+from daemon.errors import USER_ERRORS
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,7 +37,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except UserError as exc:
+    except USER_ERRORS as exc:
         print(f"usv {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -7,12 +7,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from algorithms.control import ControlError
-from algorithms.maneuvers import Plan, PlanError
-from algorithms.model import ModelError
+from algorithms.maneuvers import Plan
 from algorithms.plan_io import read_plan_argument
-from algorithms.scenario import Scenario, ScenarioError, load_scenario
-from daemon.errors import UserError
+from algorithms.scenario import Scenario, load_scenario
 
 
 def add_scenario_and_plan(parser: argparse.ArgumentParser) -> None:
@@ -26,13 +23,10 @@ def add_scenario_and_plan(parser: argparse.ArgumentParser) -> None:
 
 
 def load_scenario_and_plan(args: argparse.Namespace) -> tuple[Scenario, Plan]:
-    """The scenario and the built plan, or a UserError that says what is wrong."""
-    try:
-        scenario = load_scenario(args.scenario)
-        start_letter, items, start = read_plan_argument(args.plan)
-        return scenario, scenario.plan(start_letter, items, start)
-    except (ScenarioError, PlanError, ModelError, ControlError) as exc:
-        raise UserError(str(exc)) from None
+    """The scenario and the built plan (ScenarioError, PlanError... say what is wrong)."""
+    scenario = load_scenario(args.scenario)
+    start_letter, items, start = read_plan_argument(args.plan)
+    return scenario, scenario.plan(start_letter, items, start)
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:

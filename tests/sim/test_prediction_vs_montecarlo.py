@@ -1,0 +1,60 @@
+"""The predicted error statistics against a Monte Carlo of the nonlinear plant.
+
+The benchmark (benchmarks/error_prediction.py, 10,000 runs) measured the worst
+disagreement over each plan: cross-track sd within 5.3%, cross-track mean within 0.16 sd,
+heading sd within 7%. With N = 1,000 runs a sample sd has relative standard error
+1/sqrt(2N) = 2.2% and a sample mean 1/sqrt(N) = 3.2% of the sd, so the tolerances below
+are the measured worst case plus three standard errors: a regression of the prediction
+fails them, sampling noise does not.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from algorithms.error_stats import CROSS, HEADING, plan_controllers, predict
+from algorithms.plan_io import parse_plan
+from algorithms.scenario import load_scenario
+from sim.montecarlo import run_plan
+from sim.validation import compare
+
+RUNS = 1000
+CROSS_SD_TOL = 0.053 + 3 * 0.022
+CROSS_MEAN_TOL = 0.16 + 3 * 0.032
+HEADING_SD_TOL = 0.078 + 3 * 0.022
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("scenario", "plan_text"),
+    [
+        ("scenarios/eccbaw.toml", "eccbaw"),  # the thesis's Figure 3-10, from rest
+        ("scenarios/reverse.toml", "ehhdhh"),  # reverse and turn in place, no position feedback
+        ("scenarios/waypoints.toml", "ew(3,2)w(6,0)w"),  # waypoint legs in a mean current
+    ],
+)
+def test_prediction_matches_the_nonlinear_plant(scenario, plan_text):
+    sc = load_scenario(scenario)
+    plan = sc.plan(*parse_plan(plan_text))
+    pred = predict(plan, sc.vessel)
+    mc = run_plan(plan, plan_controllers(sc.vessel, plan), sc.vessel, runs=RUNS,
+                  samples=(pred.maneuver, pred.tau), seed=11)
+    assert mc.timeouts == 0 and mc.unfinished == 0
+    cross = compare(pred, mc, "cross", floor=0.1 * float(pred.std(CROSS).max()))
+    heading = compare(pred, mc, "heading", floor=0.1 * float(pred.std(HEADING).max()))
+    assert cross.samples > 0.8 * len(pred.t)
+    assert cross.worst_std_ratio < CROSS_SD_TOL
+    assert cross.worst_mean_gap < CROSS_MEAN_TOL
+    assert heading.worst_std_ratio < HEADING_SD_TOL
+
+
+def test_thesis_linearisation_misses_the_start_from_rest():
+    # The one-linearisation-per-maneuver mean of (3.74) is off by several sd after the
+    # start from rest; this is why predict() relinearises at the mean.
+    sc = load_scenario("scenarios/eccbaw.toml")
+    plan = sc.plan(*parse_plan("eccbaw"))
+    pred = predict(plan, sc.vessel, linearize="reference")
+    mc = run_plan(plan, plan_controllers(sc.vessel, plan), sc.vessel, runs=300,
+                  samples=(pred.maneuver, pred.tau), seed=5)
+    cross = compare(pred, mc, "cross", floor=0.1 * float(pred.std(CROSS).max()))
+    assert cross.worst_mean_gap > 0.5
