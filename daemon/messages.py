@@ -1,0 +1,165 @@
+"""The bus's message types and topic names: the contract between the daemon's tasks.
+
+Telemetry (MAVLink, zenoh), the MCAP recorder and the ground station read these; only
+the task named beside a topic publishes it. Units are SI and radians, frames the
+thesis's (X, Y, psi counter-clockwise from X); conversions happen only at the edges.
+Every message is a frozen dataclass of plain numbers, strings, tuples and nested
+messages, so it converts to JSON with ``dataclasses.asdict`` (arrays as tuples).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+
+class Mode(StrEnum):
+    """Vehicle modes (A.5: the RC's three-position switch selects them)."""
+
+    MANUAL = "MANUAL"
+    HOLD = "HOLD"
+    AUTO = "AUTO"
+
+
+class Severity(StrEnum):
+    """Event severity, mapped to MAV_SEVERITY at the MAVLink edge."""
+
+    INFO = "INFO"
+    WARNING = "WARNING"
+    CRITICAL = "CRITICAL"
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """The estimator's output: pose, body velocity and their covariance (9x9 row-major)."""
+
+    t_ns: int
+    pose: tuple[float, float, float]
+    nu: tuple[float, float, float]
+    cov: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class ModeState:
+    """Mode, arming and the failsafe in force (None when none is)."""
+
+    t_ns: int
+    mode: Mode
+    armed: bool
+    failsafe: str | None = None
+
+
+@dataclass(frozen=True)
+class ActuatorCommand:
+    """What the control loop asks of the thruster: throttle -1..1 and azimuth (rad)."""
+
+    t_ns: int
+    throttle: float
+    azimuth: float
+    tau: tuple[float, float] = (0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class DriverStatus:
+    """One driver's health as published beside its data (see drivers.common.DriverHealth)."""
+
+    name: str
+    connected: bool
+    state: str
+    rate_hz: float
+    last_good_ns: int | None
+    checksum_errors: int = 0
+    resyncs: int = 0
+    dropped_frames: int = 0
+    reconnects: int = 0
+
+
+@dataclass(frozen=True)
+class Health:
+    """Every driver's status and the control loop's timing."""
+
+    t_ns: int
+    drivers: tuple[DriverStatus, ...]
+    loop_overruns: int = 0
+    loop_period_ms: float = 0.0
+    loop_jitter_p99_ms: float = 0.0
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something a person should know: a mode change, a failsafe, a refused update."""
+
+    t_ns: int
+    severity: Severity
+    source: str
+    text: str
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """A polygon in the world frame, vertices (x, y)."""
+
+    vertices: tuple[tuple[float, float], ...]
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A goal and the obstacles around it, from a ground station or a scenario file."""
+
+    goal: tuple[float, float]
+    goal_tolerance: float
+    obstacles: tuple[Obstacle, ...] = ()
+    source: str = ""
+
+
+@dataclass(frozen=True)
+class PlanMessage:
+    """A plan the planner produced, published before it is executed."""
+
+    t_ns: int
+    plan: str
+    plan_json: str
+    duration: float
+    p_hit: float
+    cost: float
+    iterations: int = 0
+    wall_time_s: float = 0.0
+    mean_path: tuple[tuple[float, float], ...] = ()
+    cross_track_std: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class ManeuverProgress:
+    """Where the executor is in the current plan."""
+
+    t_ns: int
+    index: int
+    letter: str
+    tau: float
+    cross_track_error: float
+    distance_to_end: float
+
+
+@dataclass(frozen=True)
+class ModelMessage:
+    """The model in force: estimate, standard deviations, missions learned, alpha history."""
+
+    t_ns: int
+    beta: tuple[float, ...]
+    std: tuple[float, ...]
+    missions: int = 0
+    alpha: tuple[float, ...] = field(default_factory=tuple)
+
+
+TOPICS: dict[str, type] = {
+    "state": VehicleState,  # estimator
+    "mode": ModeState,  # modes & failsafes
+    "actuator": ActuatorCommand,  # control loop
+    "health": Health,  # supervisor
+    "events": Event,  # anyone
+    "mission": Mission,  # telemetry / commands
+    "plan": PlanMessage,  # planner service
+    "progress": ManeuverProgress,  # control loop (plan executor)
+    "model": ModelMessage,  # learner service
+}
+"""Topic name -> message type. Declare with ``bus.topic(name, TOPICS[name])``."""
