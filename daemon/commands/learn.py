@@ -32,7 +32,6 @@ import numpy as np
 
 from algorithms.control import ControlError, Controller, check_closed_loop
 from algorithms.error_stats import plan_controllers
-from algorithms.execution import PlanExecutor
 from algorithms.learning import (
     CHANNEL_MASK,
     LearningData,
@@ -48,111 +47,7 @@ from algorithms.model import PARAM_INDEX, PARAM_NAMES, ModelError, VesselModel
 from algorithms.plan_io import read_plan_argument
 from algorithms.scenario import Scenario, ScenarioError, load_scenario
 from daemon.errors import UserError
-from sim.plant import Plant, PlantState
-
-ManeuverEnd = Callable[[int, LearningData], tuple[Controller, ...] | None]
-PLANT_DT = 0.02
-"""Integration step of the SITL plant (s); the learning rate must divide its rate."""
-
-
-# ----------------------------------------------------------------- SITL learning data
-
-
-def sitl_learning_runs(
-    plan: Plan,
-    controllers: tuple[Controller, ...],
-    truth: VesselModel,
-    W_s: np.ndarray,
-    *,
-    runs: int,
-    rate_hz: float,
-    seed: int,
-    dt: float = PLANT_DT,
-    control_dt: float = 0.1,
-    on_maneuver_end: ManeuverEnd | None = None,
-) -> list[list[LearningData]]:
-    """Execute ``plan`` ``runs`` times on the true plant; learning data per run and maneuver.
-
-    Samples start at each maneuver's start and cover 1/rate_hz seconds each (a partial
-    interval at the end of a maneuver is dropped). The acceleration of each sample is the
-    true velocity's forward difference plus N(0, diag W_s) measurement noise; the regressors
-    are interval means of nu, the applied thrust (constant over a plant step) and cos/sin
-    psi. With ``on_maneuver_end`` (single run only) the learner sees each maneuver's data
-    as it ends and may return redesigned controllers for the rest of the plan.
-    """
-    steps = round(1.0 / (rate_hz * dt))
-    if steps < 1 or not math.isclose(steps * dt * rate_hz, 1.0, rel_tol=1e-9):
-        raise ValueError(f"learning rate {rate_hz} Hz must divide the plant rate {1 / dt:g} Hz")
-    if on_maneuver_end is not None and runs != 1:
-        raise ValueError("controllers can be redesigned during a run only for a single run")
-    plant_seed, sensor_seed = np.random.SeedSequence(seed).spawn(2)
-    plant = Plant(truth, np.random.default_rng(plant_seed), dt=dt)
-    sensor = np.random.default_rng(sensor_seed)
-    sensor_sd = np.sqrt(np.diag(W_s))
-    state = PlantState.at(runs, plan.start, plan.start_nu)
-    ex = PlanExecutor(plan, controllers, runs)
-    n_man = len(plan.maneuvers)
-    rows: list[list[list[np.ndarray]]] = [[[] for _ in range(n_man)] for _ in range(runs)]
-    out: list[list[LearningData | None]] = [[None] * n_man for _ in range(runs)]
-    nu0 = state.nu.copy()
-    acc = np.zeros((runs, 7))  # integrals of nu (3), force (2), cos psi, sin psi
-    count = np.zeros(runs, dtype=int)
-    ticks = max(1, round(control_dt / dt))
-    tau_cmd = np.zeros((runs, 2))
-    interval = steps * dt
-
-    def flush(i: int, k: int) -> None:
-        block = np.array(rows[i][k]).reshape(-1, 10)
-        data = LearningData(
-            nu=block[:, 0:3], tau=block[:, 3:5], cos_psi=block[:, 5], sin_psi=block[:, 6],
-            accel=block[:, 7:10], dt=np.full(len(block), interval),
-        )
-        out[i][k] = data
-        if on_maneuver_end is not None:
-            new = on_maneuver_end(k, data)
-            if new is not None:
-                ex.controllers = new
-
-    step = 0
-    t_max = 2.0 * plan.duration + 30.0
-    while not ex.done.all() and step * dt < t_max:
-        active = ~ex.done
-        if step % ticks == 0:
-            tau_cmd = np.where(active[:, None], ex.command(state.nu, state.eta), 0.0)
-        nu_b, psi_b = state.nu.copy(), state.eta[:, 2].copy()
-        force, _ = plant.thruster(state, tau_cmd)
-        plant.step(state, force)
-        step += 1
-        psi_a = state.eta[:, 2]
-        acc[:, 0:3] += 0.5 * (nu_b + state.nu) * dt
-        acc[:, 3:5] += force * dt
-        acc[:, 5] += 0.5 * (np.cos(psi_b) + np.cos(psi_a)) * dt
-        acc[:, 6] += 0.5 * (np.sin(psi_b) + np.sin(psi_a)) * dt
-        count[active] += 1
-        k_before = ex.k.copy()
-        switched = ex.advance(dt, state.eta)
-        full = np.flatnonzero(active & (count == steps))
-        if full.size:
-            accel = (state.nu[full] - nu0[full]) / interval
-            accel += sensor.standard_normal((full.size, 3)) * sensor_sd
-            sample = np.hstack([acc[full] / interval, accel])
-            for j, i in enumerate(full):
-                rows[i][k_before[i]].append(sample[j])
-        reset = (active & (count == steps)) | switched
-        nu0[reset], acc[reset], count[reset] = state.nu[reset], 0.0, 0
-        for i in np.flatnonzero(switched):
-            flush(int(i), int(k_before[i]))
-    for i in np.flatnonzero(~ex.done):
-        flush(int(i), int(ex.k[i]))
-    for i in range(runs):
-        for k in range(n_man):
-            if out[i][k] is None:
-                out[i][k] = LearningData(
-                    np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0), np.zeros(0),
-                    np.zeros((0, 3)), np.zeros(0),
-                )
-    return out  # type: ignore[return-value]
-
+from sim.learning_runs import PLANT_DT, sitl_learning_runs
 
 # ------------------------------------------------------------------------ arguments
 
