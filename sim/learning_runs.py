@@ -24,9 +24,6 @@ PLANT_DT = 0.02
 """Integration step of the SITL plant (s); the learning rate must divide its rate."""
 
 
-# ----------------------------------------------------------------- SITL learning data
-
-
 def sitl_learning_runs(
     plan: Plan,
     controllers: tuple[Controller, ...],
