@@ -8,10 +8,11 @@ import math
 
 import numpy as np
 import pytest
+from driver_harness import Collector, until
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drivers.common import DriverHealth, FramingError
+from drivers.common import FramingError
 from drivers.positioning import (
     Baseline,
     PingPairer,
@@ -19,7 +20,6 @@ from drivers.positioning import (
     PositioningDecoder,
     PositioningDriver,
     PositioningError,
-    PositionMeasurement,
     RangeReading,
     Rejected,
     grammar,
@@ -171,27 +171,8 @@ def test_pairing_by_ping_window_and_sequence() -> None:
 # --- driver faults ---------------------------------------------------------------------------
 
 
-class _Collector:
-    def __init__(self) -> None:
-        self.items: list[tuple[PositionMeasurement, DriverHealth]] = []
-
-    def __call__(self, measurement: PositionMeasurement, health: DriverHealth) -> None:
-        self.items.append((measurement, health))
-
-    async def wait_for(self, count: int, timeout: float = 3.0) -> None:
-        async with asyncio.timeout(timeout):
-            while len(self.items) < count:
-                await asyncio.sleep(0.01)
-
-
-async def _until(condition, timeout: float = 3.0) -> None:
-    async with asyncio.timeout(timeout):
-        while not condition():
-            await asyncio.sleep(0.01)
-
-
 def test_driver_counts_each_rejection_reason() -> None:
-    sink = _Collector()
+    sink = Collector()
     driver = PositioningDriver("/nonexistent", sink, baseline=BASE)
     stream = b"X1\r\nR1 X1 C1414\r\nR2 X1 C1414\r\nR1 X1 C500\r\nR2 X1 C500\r\n"
     stream += b"R3 X1 C1000\r\nR1 X1 C1000\r\nX1\r\nR1 X1 C11000\r\nR2 X1 C11000\r\nbad\r\n"
@@ -213,7 +194,7 @@ async def test_unplug_replug_stall_and_garbage(tmp_path) -> None:
     twin = PositioningTwin(
         lambda: (1.0, 1.5), baseline=BASE, rate_hz=20.0, link_path=tmp_path / "radio"
     )
-    sink = _Collector()
+    sink = Collector()
     driver = PositioningDriver(twin.path, sink, baseline=BASE, stall_timeout_s=0.2)
     tasks = [asyncio.create_task(twin.run()), asyncio.create_task(driver.run())]
     await sink.wait_for(2)
@@ -223,12 +204,12 @@ async def test_unplug_replug_stall_and_garbage(tmp_path) -> None:
     assert sink.items[-1][1].dropped_frames >= 2 and sink.items[-1][1].state == "ok"
 
     twin.drop_probability = 1.0  # the boat out of radio range
-    await _until(lambda: driver.health.state == "stalled")
+    await until(lambda: driver.health.state == "stalled")
     twin.drop_probability = 0.0
-    await _until(lambda: driver.health.state == "ok")
+    await until(lambda: driver.health.state == "ok")
 
     twin.device.unplug()
-    await _until(lambda: driver.health.state == "disconnected")
+    await until(lambda: driver.health.state == "disconnected")
     twin.device.plug()
     await sink.wait_for(len(sink.items) + 2)
     measurement, health = sink.items[-1]

@@ -7,13 +7,13 @@ import contextlib
 import math
 
 import pytest
+from driver_harness import Collector, until
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drivers.common import DriverHealth, FramingError
+from drivers.common import FramingError
 from drivers.tcm2 import (
     CommandReply,
-    CompassMeasurement,
     CompassReading,
     HeadingFrame,
     Tcm2ChecksumError,
@@ -169,27 +169,8 @@ def test_heading_frame_inverts(compass: float, decl: float, mount: float, bearin
 # --- driver against its twin ---------------------------------------------------------------
 
 
-class _Collector:
-    def __init__(self) -> None:
-        self.items: list[tuple[CompassMeasurement, DriverHealth]] = []
-
-    def __call__(self, measurement: CompassMeasurement, health: DriverHealth) -> None:
-        self.items.append((measurement, health))
-
-    async def wait_for(self, count: int, timeout: float = 3.0) -> None:
-        async with asyncio.timeout(timeout):
-            while len(self.items) < count:
-                await asyncio.sleep(0.01)
-
-
-async def _until(condition, timeout: float = 3.0) -> None:
-    async with asyncio.timeout(timeout):
-        while not condition():
-            await asyncio.sleep(0.01)
-
-
-def _start(twin: CompassTwin, **kwargs) -> tuple[Tcm2Driver, _Collector, list[asyncio.Task]]:
-    sink = _Collector()
+def _start(twin: CompassTwin, **kwargs) -> tuple[Tcm2Driver, Collector, list[asyncio.Task]]:
+    sink = Collector()
     driver = Tcm2Driver(twin.path, sink, frame=twin.frame, **kwargs)
     return driver, sink, [asyncio.create_task(twin.run()), asyncio.create_task(driver.run())]
 
@@ -237,7 +218,7 @@ async def test_out_of_range_samples_are_discarded_and_distortion_is_flagged() ->
     driver, sink, tasks = _start(twin, configure=False)
     await sink.wait_for(2)
     twin.faults = Tcm2Fault.MAGNETOMETER_RANGE | Tcm2Fault.DISTORTION
-    await _until(lambda: driver.health.rejections.get("sensor_range", 0) >= 3)
+    await until(lambda: driver.health.rejections.get("sensor_range", 0) >= 3)
     assert driver.health.state == "sensor_error"
     published = len(sink.items)
     twin.faults = Tcm2Fault.DISTORTION
@@ -268,12 +249,12 @@ async def test_unplug_stall_and_replug(tmp_path) -> None:
     await sink.wait_for(2)
 
     twin.silent = True
-    await _until(lambda: driver.health.state == "stalled")
+    await until(lambda: driver.health.state == "stalled")
     twin.silent = False
-    await _until(lambda: driver.health.state == "ok")
+    await until(lambda: driver.health.state == "ok")
 
     twin.device.unplug()
-    await _until(lambda: driver.health.state == "disconnected")
+    await until(lambda: driver.health.state == "disconnected")
     assert not driver.health.connected and driver.health.reconnects == 1
     twin.device.plug()
     published = len(sink.items)

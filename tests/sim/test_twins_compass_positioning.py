@@ -7,25 +7,12 @@ import math
 
 import numpy as np
 import pytest
+from driver_harness import Collector
 
-from drivers.common import DriverHealth
 from drivers.positioning import Baseline, PositioningDriver, PositionMeasurement, intersect
 from drivers.tcm2 import CompassMeasurement, HeadingFrame, Tcm2Driver
 from sim.twins.compass import CompassTruth, CompassTwin
 from sim.twins.positioning import PositioningTwin
-
-
-class _Collector:
-    def __init__(self) -> None:
-        self.items: list[tuple[object, DriverHealth]] = []
-
-    def __call__(self, measurement: object, health: DriverHealth) -> None:
-        self.items.append((measurement, health))
-
-    async def wait_for(self, count: int, timeout: float = 5.0) -> None:
-        async with asyncio.timeout(timeout):
-            while len(self.items) < count:
-                await asyncio.sleep(0.01)
 
 
 async def _stop(tasks: list[asyncio.Task]) -> None:
@@ -46,7 +33,7 @@ async def test_compass_twin_round_trips_at_8_hz() -> None:
         tilt_noise_deg=0.1,
         seed=1,
     )
-    sink = _Collector()
+    sink = Collector()
     driver = Tcm2Driver(twin.path, sink, frame=frame)
     tasks = [asyncio.create_task(twin.run()), asyncio.create_task(driver.run())]
     await sink.wait_for(14)
@@ -73,7 +60,7 @@ async def test_compass_twin_round_trips_at_8_hz() -> None:
 async def test_compass_twin_nmea_mode_round_trips() -> None:
     twin = CompassTwin(lambda: CompassTruth(psi=-1.0), rate_hz=40.0)
     twin.nmea = True
-    sink = _Collector()
+    sink = Collector()
     driver = Tcm2Driver(twin.path, sink, configure=False)
     tasks = [asyncio.create_task(twin.run()), asyncio.create_task(driver.run())]
     await sink.wait_for(3)
@@ -89,7 +76,7 @@ BASE = Baseline(positions=((0.0, 0.0), (3.0, 0.0)), range_sigma_m=0.005)
 @pytest.mark.asyncio
 async def test_positioning_twin_round_trips_at_1_75_hz() -> None:
     twin = PositioningTwin(lambda: (1.2, 2.5), baseline=BASE, range_noise_m=0.005, seed=2)
-    sink = _Collector()
+    sink = Collector()
     driver = PositioningDriver(twin.path, sink, baseline=BASE)
     tasks = [asyncio.create_task(twin.run()), asyncio.create_task(driver.run())]
     await sink.wait_for(4)
@@ -112,7 +99,7 @@ async def test_dropped_radio_packets_lose_pings_not_correctness() -> None:
     twin = PositioningTwin(
         lambda: (1.0, 2.0), baseline=BASE, drop_probability=0.3, rate_hz=25.0, seed=3
     )
-    sink = _Collector()
+    sink = Collector()
     driver = PositioningDriver(twin.path, sink, baseline=BASE, pair_window_s=0.02)
     tasks = [asyncio.create_task(twin.run()), asyncio.create_task(driver.run())]
     await sink.wait_for(8)
