@@ -19,7 +19,8 @@ cross-track error that an early or late switch on a turn creates.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
@@ -109,6 +110,21 @@ class ManeuverDynamics:
     d: np.ndarray
     S1T: np.ndarray
     W: np.ndarray
+    cache: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def cached_step(self, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``step(h)``, computed once per step length."""
+        key = ("step", round(h, 12))
+        if key not in self.cache:
+            self.cache[key] = self.step(h)
+        return self.cache[key]
+
+    def cached_integrator(self, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """``integrator(h)``, computed once per step length."""
+        key = ("int", round(h, 12))
+        if key not in self.cache:
+            self.cache[key] = self.integrator(h)
+        return self.cache[key]
 
     def mean_propagator(self, h: float) -> np.ndarray:
         """13x13 transition of z = [e0, 1, g] over h, with g = J1^T F rotating by S1^T (3.74)."""
@@ -310,7 +326,6 @@ def _midpoint_step(
     tau: float,
     h: float,
     f_global: np.ndarray,
-    cache: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]],
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mean after h by the exponential midpoint rule on the exact error dynamics, and the
     Jacobian at the midpoint for the covariance step.
@@ -322,13 +337,8 @@ def _midpoint_step(
     f_mid = _force_in_reference(f_global, m.start[2] + m.nu_r[2] * (tau + 0.5 * h))
     forcing = dyn.d.copy()
     forcing[:2] += f_mid
-    props = []
-    for length in (0.5 * h, h):
-        ckey = (id(dyn), round(length, 12))
-        if ckey not in cache:
-            cache[ckey] = dyn.integrator(length)
-        props.append(cache[ckey])
-    (Phi_half, Gam_half), (Phi, Gam) = props
+    Phi_half, Gam_half = dyn.cached_integrator(0.5 * h)
+    Phi, Gam = dyn.cached_integrator(h)
     e_mid = Phi_half @ mean + Gam_half @ (forcing + _remainder(m.nu_r, mean, f_mid))
     new_mean = Phi @ mean + Gam @ (forcing + _remainder(m.nu_r, e_mid, f_mid))
     return new_mean, _jacobian(dyn, m.nu_r, e_mid, f_mid)
@@ -390,6 +400,97 @@ def _switch(
     return out, M @ cov @ M.T
 
 
+Gate = Callable[[float, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+"""A hook applied to (tau, mean, cov) at a leg's sample points; returns the new (mean, cov)."""
+
+
+@dataclass(frozen=True)
+class LegPrediction:
+    """Algorithm 5 over one maneuver: samples from tau = 0 and the state after its end.
+
+    ``mean``/``cov`` at ``tau`` are before any gate at that sample; ``end_mean``/``end_cov``
+    are after the termination criterion, in the end pose's frame, before the next
+    maneuver's velocity jump (3.75).
+    """
+
+    tau: np.ndarray
+    mean: np.ndarray
+    cov: np.ndarray
+    end_mean: np.ndarray
+    end_cov: np.ndarray
+
+
+def predict_leg(
+    m: Maneuver,
+    dyn: ManeuverDynamics,
+    prev_nu: np.ndarray,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    taus: np.ndarray,
+    *,
+    f_global: np.ndarray,
+    linearize: str = "mean",
+    max_step: float = np.inf,
+    gate: Gate | None = None,
+) -> LegPrediction:
+    """One maneuver of Algorithm 5, from the previous maneuver's end state.
+
+    The mean first jumps by the change of reference velocity from ``prev_nu`` (3.75; the
+    plan's start velocity for the first maneuver, with a zero mean). Between the sample
+    points ``taus`` (starting at 0) the error is propagated in steps of at most
+    ``max_step``; ``gate`` may change the distribution at each sample (Algorithm 7). Every
+    step is exact for the dynamics linearised at the reference, or (``linearize="mean"``,
+    where the mean is large) by the exponential midpoint rule with the covariance through
+    the Jacobian at the midpoint. The termination criterion closes the leg.
+    """
+    mean = mean.copy()
+    mean[:3] -= m.nu_r - prev_nu
+    edges = np.append(taus, m.duration)
+    out_mean, out_cov = [], []
+    for j, tau0 in enumerate(taus):
+        out_mean.append(mean.copy())
+        out_cov.append(cov.copy())
+        if gate is not None:
+            mean, cov = gate(float(tau0), mean, cov)
+        span = edges[j + 1] - tau0
+        pieces = max(1, math.ceil(span / max_step - 1e-9))
+        h = span / pieces
+        for i in range(pieces):
+            mean, cov = _step(dyn, m, mean, cov, tau0 + i * h, h, f_global, linearize)
+    T_end = termination_map(m.letter, m.nu_r)
+    if T_end is not None and linearize == "mean":
+        mean, cov = _switch(dyn, m, mean, cov, f_global)
+    elif T_end is not None:
+        mean, cov = T_end @ mean, T_end @ cov @ T_end.T
+    return LegPrediction(np.asarray(taus, dtype=float), np.array(out_mean), np.array(out_cov),
+                         mean, cov)
+
+
+def _step(
+    dyn: ManeuverDynamics,
+    m: Maneuver,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    tau: float,
+    h: float,
+    f_global: np.ndarray,
+    linearize: str,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and covariance after one step of length h from tau within maneuver m."""
+    large = abs(mean[HEADING]) > RELINEARIZE_HEADING or np.max(np.abs(mean[:2])) > (
+        RELINEARIZE_SPEED
+    )
+    if linearize == "mean" and large:
+        mean, A = _midpoint_step(dyn, m, mean, tau, h, f_global)
+        Phi, Qd = (x[0] for x in _batch_covariance_steps(A[None], dyn.W, np.array([h])))
+    else:
+        M, Phi, Qd = dyn.cached_step(h)
+        g = np.zeros(6)
+        g[:2] = _force_in_reference(f_global, m.start[2] + m.nu_r[2] * tau)
+        mean = (M @ np.concatenate([mean, [1.0], g]))[:6]
+    return mean, Phi @ cov @ Phi.T + Qd
+
+
 def predict(
     plan: Plan,
     model: VesselModel,
@@ -416,66 +517,27 @@ def predict(
     W_nu = model.W_nu if W_nu is None else W_nu
     f_global = np.array([model.param("fU"), model.param("fV")])
     dyn_cache: dict[int, ManeuverDynamics] = {}
-    step_cache: dict[tuple[int, float], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-    int_cache: dict[tuple[int, float], tuple[np.ndarray, np.ndarray]] = {}
-
-    mean = np.zeros(6)
-    mean[:3] = plan.start_nu - plan.maneuvers[0].nu_r
-    cov = np.zeros((6, 6))
-    rows: list[tuple] = []
-    for k, (m, ctrl) in enumerate(zip(plan.maneuvers, controllers, strict=True)):
-        key = id(ctrl)
-        if key not in dyn_cache:
-            dyn_cache[key] = maneuver_dynamics(model, ctrl, W_nu)
-        dyn = dyn_cache[key]
+    mean, cov, prev_nu = np.zeros(6), np.zeros((6, 6)), plan.start_nu
+    legs = []
+    for m, ctrl in zip(plan.maneuvers, controllers, strict=True):
+        if id(ctrl) not in dyn_cache:
+            dyn_cache[id(ctrl)] = maneuver_dynamics(model, ctrl, W_nu)
         taus = np.arange(0.0, m.duration - 1e-9, dt)
-        steps = np.diff(np.append(taus, m.duration))
-        first_row = len(rows)
-        local: dict[int, np.ndarray] = {}
-        for j, (tau, h) in enumerate(zip(taus, steps, strict=True)):
-            rows.append([k, tau, mean.copy(), None])
-            large = abs(mean[HEADING]) > RELINEARIZE_HEADING or np.max(np.abs(mean[:2])) > (
-                RELINEARIZE_SPEED
-            )
-            if linearize == "mean" and large:
-                mean, local[j] = _midpoint_step(dyn, m, mean, tau, h, f_global, int_cache)
-            else:
-                skey = (key, round(h, 12))
-                if skey not in step_cache:
-                    step_cache[skey] = dyn.step(h)
-                g = np.zeros(6)
-                g[:2] = _force_in_reference(f_global, m.start[2] + m.nu_r[2] * tau)
-                mean = (step_cache[skey][0] @ np.concatenate([mean, [1.0], g]))[:6]
-        if local:
-            index = sorted(local)
-            batch = _batch_covariance_steps(np.array([local[j] for j in index]), dyn.W,
-                                            steps[index])
-            local_cov = dict(zip(index, zip(*batch, strict=True), strict=True))
-        for j, h in enumerate(steps):
-            rows[first_row + j][3] = cov.copy()
-            if j in local:
-                Phi, Qd = local_cov[j]
-            else:
-                Phi, Qd = step_cache[(key, round(h, 12))][1:]
-            cov = Phi @ cov @ Phi.T + Qd
-        T_end = termination_map(m.letter, m.nu_r)
-        if T_end is not None and linearize == "mean":
-            mean, cov = _switch(dyn, m, mean, cov, f_global)
-        elif T_end is not None:
-            mean, cov = T_end @ mean, T_end @ cov @ T_end.T
-        if k + 1 < len(plan.maneuvers):
-            mean[:3] -= plan.maneuvers[k + 1].nu_r - m.nu_r
-    last = plan.maneuvers[-1]
-    rows.append((len(plan.maneuvers) - 1, last.duration, mean.copy(), cov.copy()))
-    return _assemble(plan, rows)
+        leg = predict_leg(m, dyn_cache[id(ctrl)], prev_nu, mean, cov, taus, f_global=f_global,
+                          linearize=linearize)
+        legs.append(leg)
+        mean, cov, prev_nu = leg.end_mean, leg.end_cov, m.nu_r
+    return assemble_prediction(plan, legs)
 
 
-def _assemble(plan: Plan, rows: list[tuple]) -> ErrorPrediction:
-    k = np.array([r[0] for r in rows], dtype=int)
-    tau = np.array([r[1] for r in rows])
+def assemble_prediction(plan: Plan, legs: list[LegPrediction]) -> ErrorPrediction:
+    """One ErrorPrediction from the legs of a plan, with a last sample at the plan's end."""
+    k = np.concatenate([np.full(len(leg.tau), i) for i, leg in enumerate(legs)]
+                       + [[len(legs) - 1]]).astype(int)
+    tau = np.concatenate([leg.tau for leg in legs] + [[plan.maneuvers[-1].duration]])
     starts = plan.starts
-    ref_pose = np.empty((len(rows), 3))
-    ref_nu = np.empty((len(rows), 3))
+    ref_pose = np.empty((len(k), 3))
+    ref_nu = np.empty((len(k), 3))
     for i, m in enumerate(plan.maneuvers):
         sel = k == i
         ref_pose[sel] = m.reference(tau[sel])
@@ -486,7 +548,6 @@ def _assemble(plan: Plan, rows: list[tuple]) -> ErrorPrediction:
         tau=tau,
         ref_pose=ref_pose,
         ref_nu=ref_nu,
-        mean=np.array([r[2] for r in rows]),
-        cov=np.array([r[3] for r in rows]),
+        mean=np.concatenate([leg.mean for leg in legs] + [legs[-1].end_mean[None]]),
+        cov=np.concatenate([leg.cov for leg in legs] + [legs[-1].end_cov[None]]),
     )
-

@@ -1,0 +1,167 @@
+"""Collision probability: particle absorption (Algorithm 6) and obstacle gates (Algorithm 7).
+
+Algorithm 6 (3.7.3) is for a linear system x' = A x + G w, w ~ N(0, W), with a scalar
+output y = c x of zero mean that must stay below a moving constraint d(t) > 0; it is valid
+when the noise does not drive the output directly (c G W G^T c^T = 0).
+
+Algorithm 7 (3.7.8) samples the obstacles every dt_obs seconds along a plan: at each sample
+the error distribution is cut by a gate toward the nearest point of every obstacle, and the
+cut distribution is replaced by the normal of equal mean and covariance. The thesis prints
+(3.137)-(3.138) as unnormalised moments and rescales only the off-diagonal terms of the cut
+row by sqrt(Vd/V); here the whole state's mean and covariance are those of the truncated
+joint normal (every other state regresses linearly on y), which is what "a normal of equal
+mean and variance" means for the joint distribution and what numerical integration of the
+truncated density confirms (tests/algorithms/test_collision.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import solve_continuous_lyapunov
+from scipy.special import erf, log_ndtr, ndtr
+
+from algorithms.error_stats import ALONG, CROSS, covariance_propagator
+
+SQRT_2PI = np.sqrt(2.0 * np.pi)
+
+
+class CollisionError(ValueError):
+    """A system or constraint outside the validity of the absorption solution."""
+
+
+def absorption_rate(
+    Sigma_y: np.ndarray, Sigma_c: np.ndarray, d: np.ndarray, d_dot: np.ndarray
+) -> np.ndarray:
+    """C(t) of (3.82) with n0 of (3.83); d = inf (no constraint) gives C = 0.
+
+    C is the density of the surviving (truncated-normal) output at the wall times the
+    flux across the moving wall, E[(y' - d')+] for y' ~ N(0, Sigma_c):
+    sqrt(Sigma_c) phi(d'/sqrt(Sigma_c)) - d' (1 - Phi(d'/sqrt(Sigma_c))). At d' = 0 this is
+    the thesis's bracket sqrt(Sigma_c / 2 pi); as printed, (3.82) keeps that term for any
+    d' and so never lets a receding wall stop absorbing, which a Monte Carlo of System 2
+    past a sinusoidal wall shows (13 points off after 35 s, against 4 with the exact flux).
+    """
+    Sigma_y, Sigma_c = np.asarray(Sigma_y, float), np.maximum(np.asarray(Sigma_c, float), 0.0)
+    d, d_dot = np.broadcast_arrays(np.asarray(d, float), np.asarray(d_dot, float))
+    finite = np.isfinite(d)
+    dd = np.where(finite, d, 0.0)
+    n0 = 0.5 * (1.0 + erf(dd / np.sqrt(2.0 * Sigma_y)))
+    density = np.exp(-dd**2 / (2.0 * Sigma_y)) / (n0 * SQRT_2PI * np.sqrt(Sigma_y))
+    root = np.sqrt(Sigma_c)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z = np.where(root > 0, d_dot / root, np.sign(d_dot) * np.inf)
+        flux = np.where(root > 0, root * np.exp(-0.5 * z**2) / SQRT_2PI, 0.0)
+    flux = flux - d_dot * ndtr(-z)
+    return np.where(finite, density * flux, 0.0)
+
+
+def output_moments(
+    A: np.ndarray, c: np.ndarray, Sigma: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sigma_y = c Sigma c^T (3.80) and Sigma_c of (3.84), for Sigma of shape (..., n, n)."""
+    Sy = np.einsum("i,...ij,j->...", c, Sigma, c)
+    cA = c @ A
+    cross = np.einsum("i,...ij,j->...", c, Sigma, cA)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Sc = np.einsum("i,...ij,j->...", cA, Sigma, cA) - np.where(Sy > 0, cross**2 / Sy, 0.0)
+    return Sy, Sc
+
+
+def survival_probability(
+    A: np.ndarray,
+    GWG: np.ndarray,
+    c: np.ndarray,
+    t: np.ndarray,
+    d: np.ndarray,
+    d_dot: np.ndarray,
+    Sigma0: np.ndarray | None = None,
+) -> np.ndarray:
+    """Algorithm 6: Pa(t) on the time grid t for the constraint d(t) with rate d_dot(t).
+
+    Sigma(t) comes from the exact propagator of (3.79) between grid points; where d becomes
+    finite the particles already beyond it are absorbed at once (the gate of 3.7.5,
+    Pa = n0); afterwards Pa' = -C Pa (3.81) is integrated by the trapezoidal rule on log Pa.
+    """
+    A, GWG, c = (np.asarray(x, dtype=float) for x in (A, GWG, c))
+    t, d, d_dot = (np.asarray(x, dtype=float) for x in (t, d, d_dot))
+    if abs(c @ GWG @ c) > 1e-12 * max(np.abs(GWG).max(), 1e-300):
+        raise CollisionError("the noise drives the output directly (c G W G^T c^T != 0): "
+                             "Algorithm 6 needs a second- or higher-order output")
+    if np.any(d <= 0):
+        raise CollisionError("the constraint d(t) must be positive")
+    n = A.shape[0]
+    Sigma = np.empty((len(t), n, n))
+    Sigma[0] = np.zeros((n, n)) if Sigma0 is None else Sigma0
+    for k in range(1, len(t)):
+        Phi, Qd = covariance_propagator(A, GWG, t[k] - t[k - 1])
+        Sigma[k] = Phi @ Sigma[k - 1] @ Phi.T + Qd
+    Sy, Sc = output_moments(A, c, Sigma)
+    active = np.isfinite(d) & (Sy > 0)
+    rate = np.zeros(len(t))
+    rate[active] = absorption_rate(Sy[active], Sc[active], d[active], d_dot[active])
+    log_pa = np.zeros(len(t))
+    onset = np.flatnonzero(active[1:] & ~active[:-1]) + 1
+    if active[0]:
+        onset = np.concatenate([[0], onset])
+    jumps = np.zeros(len(t))
+    jumps[onset] = log_ndtr(d[onset] / np.sqrt(Sy[onset]))
+    steps = 0.5 * (rate[1:] + rate[:-1]) * np.diff(t) * (active[1:] & active[:-1])
+    log_pa[1:] = -np.cumsum(steps)
+    return np.exp(log_pa + np.cumsum(jumps))
+
+
+def truncated_moments(
+    mean: np.ndarray, V: np.ndarray, d: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """P(y < d), E[y | y < d] and Var[y | y < d] for y ~ N(mean, V) (3.136)-(3.138).
+
+    Normalised by the surviving mass (the thesis prints the unnormalised integrals).
+    """
+    sd = np.sqrt(V)
+    alpha = (d - mean) / sd
+    p_clear = ndtr(alpha)
+    # Mills ratio phi/Phi, stable far into the lower tail.
+    lam = np.exp(-0.5 * alpha**2 - 0.5 * np.log(2.0 * np.pi) - log_ndtr(alpha))
+    return p_clear, mean - sd * lam, V * np.maximum(1.0 - alpha * lam - lam**2, 0.0)
+
+
+def gate_update(
+    mean: np.ndarray, cov: np.ndarray, direction: np.ndarray, limit: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One gate of Algorithm 7 (steps 8-12) on a batch of error distributions.
+
+    mean (n, 6) and cov (n, 6, 6) are reference-local errors e0; ``direction`` (n, 2) is the
+    unit vector toward the obstacle in the reference frame [along, cross] (J_d of (3.143));
+    the run hits when y = direction . [x_e0, y_e0] >= ``limit`` (n,). Returns the probability
+    of clearing the gate and the mean and covariance of the normal that matches the
+    surviving distribution's moments (3.139).
+    """
+    h = np.zeros(mean.shape)
+    h[:, ALONG], h[:, CROSS] = direction[:, 0], direction[:, 1]
+    ybar = np.einsum("ni,ni->n", h, mean)
+    Sh = np.einsum("nij,nj->ni", cov, h)
+    V = np.maximum(np.einsum("ni,ni->n", h, Sh), 1e-300)
+    p_clear, y_d, V_d = truncated_moments(ybar, V, limit)
+    gain = Sh / V[:, None]
+    new_mean = mean + gain * (y_d - ybar)[:, None]
+    shrink = (V_d - V)[:, None, None]
+    new_cov = cov + shrink * gain[:, :, None] * gain[:, None, :]
+    return p_clear, new_mean, 0.5 * (new_cov + np.transpose(new_cov, (0, 2, 1)))
+
+
+def optimal_sample_time(A0: np.ndarray, W: np.ndarray, index: int = CROSS) -> float:
+    """dt_obs of (3.142) for the steady error of a forward trim (Algorithm 7, steps 1-2).
+
+    The wall sits at d0 = 2 sd of the steady output; C is its absorption rate (3.82), and
+    dt_obs is the time in which exp(-C dt) equals the probability (3.141) of clearing a
+    second gate at d0 right after the first.
+    """
+    Sigma = solve_continuous_lyapunov(A0, -W)
+    c = np.zeros(A0.shape[0])
+    c[index] = 1.0
+    Sy, Sc = output_moments(A0, c, Sigma)
+    d0 = 2.0 * np.sqrt(Sy)
+    C = float(absorption_rate(Sy, Sc, d0, 0.0))
+    _, y_d, V_d = truncated_moments(0.0, Sy, d0)
+    p_gates = float(ndtr((d0 - y_d) / np.sqrt(V_d)))
+    return -np.log(p_gates) / C

@@ -1,0 +1,99 @@
+"""Obstacle geometry for the collision prediction and the planner (thesis 3.7.8, 3.8), by shapely.
+
+Obstacles are shapely polygons in the world frame. The vessel is a rectangular hull
+footprint centred on its reference point, so clearance is measured from the hull, not from
+the centre: the thesis vessel is 1.25 m long (3.9.1); its beam is not given, and we take
+0.25 m (a 5:1 model hull), which with the thesis's 1.5-width waypoint offset leaves a full
+beam between a hull on a waypoint and the obstacle's corner.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import shapely
+from shapely.geometry import Polygon
+
+HULL_LENGTH = 1.25
+HULL_WIDTH = 0.25
+"""Default footprint (m): the thesis vessel's length, and our chosen beam."""
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """The hull as a length x width rectangle centred on the pose, long axis along psi."""
+
+    length: float = HULL_LENGTH
+    width: float = HULL_WIDTH
+
+    def __post_init__(self) -> None:
+        if not (self.length > 0 and self.width > 0 and np.isfinite(self.length + self.width)):
+            raise ValueError(f"footprint length and width must be positive, got "
+                             f"{self.length} x {self.width}")
+
+    def corners(self, poses: np.ndarray) -> np.ndarray:
+        """Hull corners (n, 4, 2) at poses (n, 3) = [X, Y, psi]."""
+        poses = np.atleast_2d(poses)
+        hx, hy = 0.5 * self.length, 0.5 * self.width
+        local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
+        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        R = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (n, 2, 2)
+        return poses[:, None, :2] + local @ np.transpose(R, (0, 2, 1))
+
+    def hulls(self, poses: np.ndarray) -> np.ndarray:
+        """Hull polygons (n,) at poses (n, 3)."""
+        return shapely.polygons(self.corners(poses))
+
+
+@dataclass(frozen=True)
+class ObstacleMap:
+    """A set of polygonal obstacles with the queries the planner and Algorithm 7 need."""
+
+    polygons: tuple[Polygon, ...]
+
+    @cached_property
+    def union(self) -> shapely.Geometry:
+        """All obstacles as one prepared geometry (empty when there are none)."""
+        geom = shapely.union_all(list(self.polygons))
+        shapely.prepare(geom)
+        return geom
+
+    def contains(self, points: np.ndarray) -> np.ndarray:
+        """Whether each point (n, 2) is inside (or on the edge of) an obstacle."""
+        points = np.atleast_2d(points)
+        if not self.polygons:
+            return np.zeros(len(points), dtype=bool)
+        return shapely.intersects_xy(self.union, points[:, 0], points[:, 1])
+
+    def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (n, k) and unit direction (n, k, 2) from each point to the nearest point
+        of each of the k obstacles (direction zero inside an obstacle)."""
+        return self._nearest(shapely.points(np.atleast_2d(points)))
+
+    def hull_clearance(
+        self, poses: np.ndarray, footprint: Footprint
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (n, k) from the hull at each pose to each obstacle and the unit direction
+        (n, k, 2) from the hull's nearest point toward the obstacle's."""
+        return self._nearest(footprint.hulls(np.atleast_2d(poses)))
+
+    def hull_hits(self, poses: np.ndarray, footprint: Footprint) -> np.ndarray:
+        """Whether the hull at each pose (n, 3) touches any obstacle."""
+        poses = np.atleast_2d(poses)
+        if not self.polygons:
+            return np.zeros(len(poses), dtype=bool)
+        return shapely.intersects(footprint.hulls(poses), self.union)
+
+    def _nearest(self, geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        n, k = len(geoms), len(self.polygons)
+        dist = np.empty((n, k))
+        direction = np.zeros((n, k, 2))
+        for j, poly in enumerate(self.polygons):
+            line = shapely.get_coordinates(shapely.shortest_line(geoms, poly)).reshape(n, 2, 2)
+            delta = line[:, 1] - line[:, 0]
+            dist[:, j] = np.hypot(delta[:, 0], delta[:, 1])
+            ok = dist[:, j] > 0.0
+            direction[ok, j] = delta[ok] / dist[ok, j, None]
+        return dist, direction
