@@ -1,0 +1,164 @@
+"""The flight log: every bus topic into MCAP files that Foxglove and ``usv log`` read.
+
+One file per mission (from the mode becoming AUTO while armed until it leaves AUTO or
+disarms) and one for each stretch between missions, named
+``<vehicle>-<UTC start>-<n>-<mission|idle>.mcap`` under the log directory. Channels are
+the bus topic names; schemas are ``daemon.schemas``' JSON schemas (encoding
+``jsonschema``, messages ``json``). ``log_time`` is wall-clock ns derived from the bus
+clock, ``publish_time`` the bus time itself. Each file starts with the latest value of
+every topic so it stands alone, and carries ``usv`` metadata (vehicle, kind, index) and,
+when closed, ``usv.end`` (why it ended).
+
+The open chunk is closed and handed to the OS every ``flush_period_s`` (0.5 s), so a kill
+-9 loses at most that; such a file has no footer and is read with
+``NonSeekingReader(f).iter_messages(log_time_order=False)`` up to its last complete chunk.
+Cancelling ``run()`` (SIGTERM) finishes the file with its summary and index.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from mcap.writer import CompressionType, Writer
+
+from daemon.bus import Bus, Stamped
+from daemon.messages import TOPICS, Mode, ModeState
+from daemon.schemas import encode, schema, schema_name
+
+log = logging.getLogger(__name__)
+
+PROFILE = "usv"
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """Where logs go and how often the open chunk is written out."""
+
+    log_dir: Path
+    vehicle_id: str = "usv1"
+    flush_period_s: float = 0.5
+    chunk_size: int = 256 * 1024
+
+
+class _Segment:
+    """One open MCAP file with a channel per topic."""
+
+    def __init__(self, path: Path, vehicle_id: str, kind: str, index: int,
+                 chunk_size: int) -> None:
+        self.path = path
+        self.kind = kind
+        self._file = open(path, "wb")  # noqa: SIM115  (closed in finish)
+        self.writer = Writer(self._file, chunk_size=chunk_size,
+                             compression=CompressionType.ZSTD)
+        self.writer.start(profile=PROFILE, library="usv recorder")
+        self.writer.add_metadata("usv", {"vehicle_id": vehicle_id, "kind": kind,
+                                         "index": str(index)})
+        self._channels: dict[str, int] = {}
+        self.messages = 0
+
+    def write(self, name: str, stamped: Stamped[Any], log_time_ns: int) -> None:
+        channel = self._channels.get(name)
+        if channel is None:
+            cls = type(stamped.value)
+            schema_id = self.writer.register_schema(
+                schema_name(cls), "jsonschema", json.dumps(schema(cls)).encode())
+            channel = self._channels[name] = self.writer.register_channel(
+                name, "json", schema_id)
+        self.writer.add_message(channel, log_time_ns, encode(stamped.value), stamped.t_ns)
+        self.messages += 1
+
+    def flush(self) -> None:
+        self.writer.flush()
+
+    def finish(self, reason: str) -> None:
+        self.writer.add_metadata("usv.end", {"reason": reason})
+        self.writer.finish()
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._file.close()
+
+
+class Recorder:
+    """Records the bus; start ``run()`` in the daemon's TaskGroup, cancel it to finish."""
+
+    def __init__(self, bus: Bus, config: RecorderConfig) -> None:
+        self.bus = bus
+        self.config = config
+        self.files: list[Path] = []
+        self._segment: _Segment | None = None
+        self._index = 0
+        self._wall0_ns = time.time_ns()
+        self._mono0_ns = bus.clock.now_ns()
+
+    @property
+    def path(self) -> Path | None:
+        """The file being written (None before ``run()`` and after it ends)."""
+        return None if self._segment is None else self._segment.path
+
+    def _open(self, kind: str) -> None:
+        self._index += 1
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+        path = self.config.log_dir / f"{self.config.vehicle_id}-{stamp}-{self._index}-{kind}.mcap"
+        self._segment = _Segment(path, self.config.vehicle_id, kind, self._index,
+                                 self.config.chunk_size)
+        self.files.append(path)
+        for topic in self.bus:
+            if topic.name in TOPICS and topic.latest is not None:
+                self._segment.write(topic.name, topic.latest, self._log_time(topic.latest))
+        log.info("recording %s", path)
+
+    def _close(self, reason: str) -> None:
+        if self._segment is not None:
+            self._segment.finish(reason)
+            self._segment = None
+
+    def _log_time(self, stamped: Stamped[Any]) -> int:
+        return self._wall0_ns + (stamped.t_ns - self._mono0_ns)
+
+    def _record(self, name: str, stamped: Stamped[Any]) -> None:
+        if name == "mode":
+            mode: ModeState = stamped.value
+            in_mission = mode.mode is Mode.AUTO and mode.armed
+            assert self._segment is not None
+            if in_mission != (self._segment.kind == "mission"):
+                why = "mission started" if in_mission else (
+                    f"mode {mode.mode.value}" + ("" if mode.armed else ", disarmed")
+                    + (f", failsafe {mode.failsafe}" if mode.failsafe else ""))
+                self._close(why)
+                self._open("mission" if in_mission else "idle")
+                return  # the new file starts with the latest values, this one included
+        assert self._segment is not None
+        self._segment.write(name, stamped, self._log_time(stamped))
+
+    async def run(self) -> None:
+        """Record until cancelled; the open file is finished on every exit path."""
+        self.config.log_dir.mkdir(parents=True, exist_ok=True)
+        subs = {name: self.bus.topic(name, cls).subscribe(1024) for name, cls in TOPICS.items()}
+        self._open("idle")
+        try:
+            async with asyncio.TaskGroup() as tg:
+                for name, sub in subs.items():
+                    tg.create_task(self._drain(name, sub))
+                tg.create_task(self._flusher())
+        finally:
+            for sub in subs.values():
+                sub.close()
+            self._close("recorder stopped")
+
+    async def _drain(self, name: str, sub: Any) -> None:
+        while True:
+            self._record(name, await sub.get())
+
+    async def _flusher(self) -> None:
+        while True:
+            await asyncio.sleep(self.config.flush_period_s)
+            if self._segment is not None:
+                self._segment.flush()
