@@ -90,3 +90,10 @@ class PlanExecutor:
         self.k[moving] += 1
         self.tau[moving] = 0.0
         return switched
+
+    def replace_controllers(self, from_index: int, controllers: tuple[Controller, ...]) -> None:
+        """Use ``controllers`` (one per maneuver of the plan) for maneuvers from_index on,
+        e.g. redesigned on a learned model; maneuvers already flown keep theirs."""
+        if len(controllers) != len(self.plan.maneuvers):
+            raise ValueError(f"need {len(self.plan.maneuvers)} controllers, got {len(controllers)}")
+        self.controllers = self.controllers[:from_index] + tuple(controllers[from_index:])

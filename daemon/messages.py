@@ -31,12 +31,20 @@ class Severity(StrEnum):
 
 @dataclass(frozen=True)
 class VehicleState:
-    """The estimator's output: pose, body velocity and their covariance (9x9 row-major)."""
+    """The estimator's output at its last measurement: pose, body velocity, covariance.
+
+    ``cov`` is 6x6 row-major over [X, Y, psi, u, v, r]; the rejected counts are the
+    measurements the innovation gate refused since start.
+    """
 
     t_ns: int
     pose: tuple[float, float, float]
     nu: tuple[float, float, float]
     cov: tuple[float, ...] = ()
+    position_std: float = 0.0
+    heading_std: float = 0.0
+    heading_rejected: int = 0
+    position_rejected: int = 0
 
 
 @dataclass(frozen=True)
@@ -126,6 +134,8 @@ class PlanMessage:
     wall_time_s: float = 0.0
     mean_path: tuple[tuple[float, float], ...] = ()
     cross_track_std: tuple[float, ...] = ()
+    request_id: int = 0
+    planner: str = ""
 
 
 @dataclass(frozen=True)
@@ -151,6 +161,106 @@ class ModelMessage:
     alpha: tuple[float, ...] = field(default_factory=tuple)
 
 
+@dataclass(frozen=True)
+class HeadingMeasurement:
+    """A compass heading in the project's frame (rad), stamped on arrival."""
+
+    t_ns: int
+    psi: float
+    pitch: float | None = None
+    roll: float | None = None
+
+
+@dataclass(frozen=True)
+class PositionFix:
+    """A position fix in the world frame (m) with its 2x2 covariance (row-major)."""
+
+    t_ns: int
+    xy: tuple[float, float]
+    cov: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class RcInput:
+    """The pilot's sticks (-1..1) and mode switch ("LOW", "MIDDLE", "HIGH"), or why not."""
+
+    t_ns: int
+    signal_ok: bool
+    throttle: float = 0.0
+    azimuth: float = 0.0
+    switch: str | None = None
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class ActuatorFeedback:
+    """What the output driver sent: throttle -1..1 and the slewed azimuth (rad)."""
+
+    t_ns: int
+    throttle: float
+    azimuth: float
+    fresh_command: bool
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """A request to plan from a pose and velocity to the mission goal; newer ids win."""
+
+    t_ns: int
+    request_id: int
+    start: tuple[float, float, float]
+    start_nu: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class PlanFailure:
+    """A planning request that produced no plan, and why (one line)."""
+
+    t_ns: int
+    request_id: int
+    reason: str
+
+
+@dataclass(frozen=True)
+class LearnerStatus:
+    """The learner after one maneuver: the estimate in force and a refusal reason, if any."""
+
+    t_ns: int
+    request_id: int
+    maneuver: int
+    letter: str
+    samples: int
+    beta: tuple[float, ...]
+    std: tuple[float, ...]
+    refused: str | None = None
+
+
+@dataclass(frozen=True)
+class MissionResult:
+    """How a plan's execution ended: reached the goal or not, and where."""
+
+    t_ns: int
+    request_id: int
+    reached: bool
+    distance_to_goal: float
+    duration: float
+    timeouts: int = 0
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class LoopTiming:
+    """The control loop's timing since start: period, wake-up lateness, overruns (ms)."""
+
+    t_ns: int
+    ticks: int
+    overruns: int
+    period_ms: float
+    late_p50_ms: float
+    late_p99_ms: float
+    late_max_ms: float
+
+
 TOPICS: dict[str, type] = {
     "state": VehicleState,  # estimator
     "mode": ModeState,  # modes & failsafes
@@ -161,5 +271,15 @@ TOPICS: dict[str, type] = {
     "plan": PlanMessage,  # planner service
     "progress": ManeuverProgress,  # control loop (plan executor)
     "model": ModelMessage,  # learner service
+    "heading": HeadingMeasurement,  # compass driver
+    "position": PositionFix,  # positioning driver
+    "rc": RcInput,  # RC receiver driver
+    "actuator_output": ActuatorFeedback,  # actuator driver
+    "plan_request": PlanRequest,  # control loop (on entering AUTO)
+    "plan_failure": PlanFailure,  # planner service
+    "learner": LearnerStatus,  # learner service
+    "mission_result": MissionResult,  # control loop (plan executor)
+    "timing": LoopTiming,  # control loop
+    "driver_status": DriverStatus,  # every driver, beside its data
 }
 """Topic name -> message type. Declare with ``bus.topic(name, TOPICS[name])``."""

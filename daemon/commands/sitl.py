@@ -1,0 +1,158 @@
+"""`usv sitl [SCENARIO] [--missions N] [--speed X]`: the daemon flying missions in SITL.
+
+Starts the SITL plant with its sensor and actuator twins on pseudo-terminals and a
+temporary sysfs PWM tree (``sim.sitl``), and the real daemon in this process on a config
+written for those devices: its drivers read and write the twins' real byte streams. It
+arms with the RC stick gesture, selects AUTO with the RC switch, lets the daemon plan,
+fly and learn, and prints a summary per mission. The daemon's model, its log (MCAP) and
+a plot of each mission are written under --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import math
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from algorithms.model import PARAM_INDEX, PARAM_NAMES, ModelError, load_vessel
+from algorithms.scenario import load_scenario
+from daemon.app import declare_topics, run_daemon
+from daemon.bus import Bus
+from daemon.config import load_config
+from daemon.errors import UserError
+from sim.sitl import MissionSummary, ScaledClock, SitlWorld, fly, sitl_config, vessel_ref
+
+DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "eccbaw.toml"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add `usv sitl`."""
+    p = subparsers.add_parser("sitl", help="fly missions with the daemon on the SITL plant",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO),
+                   help="scenario TOML (default scenarios/eccbaw.toml)")
+    p.add_argument("--missions", type=int, default=1, help="missions to fly (default 1)")
+    p.add_argument("--speed", type=float, default=4.0,
+                   help="simulated seconds per wall-clock second (default 4)")
+    p.add_argument("--rate", type=float, default=10.0, help="control rate, Hz (default 10)")
+    p.add_argument("--out", type=Path, default=Path("sitl-output"),
+                   help="directory for the model, the log and the plots (default sitl-output)")
+    p.add_argument("--fresh", action="store_true",
+                   help="forget the model learned in earlier runs under --out")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=main)
+
+
+def summary_lines(s: MissionSummary, free: list[str]) -> list[str]:
+    """The printed summary of one mission."""
+    lines = [f"mission {s.mission}:"]
+    if s.plan is not None:
+        lines.append(f"  plan       {s.plan.plan}  ({s.plan.planner})")
+        lines.append(f"  predicted  T = {s.plan.duration:.1f} s, Phit = {s.plan.p_hit:.3g}, "
+                     f"cost = {s.plan.cost:.1f}, planned in {s.plan.wall_time_s:.2f} s")
+    if s.result is not None:
+        outcome = "reached the goal" if s.result.reached else "did NOT reach the goal"
+        lines.append(f"  outcome    {outcome}: {s.result.reason}, {s.result.duration:.1f} s, "
+                     f"estimate {s.result.distance_to_goal:.2f} m / truth "
+                     f"{s.true_distance:.2f} m from the goal")
+    if s.model is not None:
+        learned = ", ".join(f"{n} = {s.model.beta[PARAM_INDEX[n]]:.4g} +- "
+                            f"{s.model.std[PARAM_INDEX[n]]:.2g}" for n in free)
+        alpha = ", ".join(f"{a:.3g}" for a in s.model.alpha)
+        lines.append(f"  learned    {learned} (missions {s.model.missions}, alpha {alpha})")
+    else:
+        lines.append("  learned    (no model update)")
+    return lines
+
+
+def plot_mission(s: MissionSummary, scenario, path: Path) -> None:
+    """The true track, the planned mean path and the obstacles of one mission (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 5))
+    for poly in scenario.obstacles:
+        x, y = poly.exterior.xy
+        ax.fill(x, y, color="0.6")
+    if s.plan is not None and s.plan.mean_path:
+        path_xy = np.array(s.plan.mean_path)
+        sd = np.array(s.plan.cross_track_std)
+        ax.plot(path_xy[:, 0], path_xy[:, 1], "b--", lw=1, label="planned mean path")
+        ax.scatter(path_xy[:, 0], path_xy[:, 1], s=(sd / max(sd.max(), 1e-9)) * 40, c="b",
+                   alpha=0.3, label="cross-track sd (size)")
+    track = np.array(s.track)
+    if len(track):
+        ax.plot(track[:, 1], track[:, 2], "k-", lw=1.2, label="true track")
+    ax.add_patch(plt.Circle(scenario.goal, scenario.goal_tolerance, fill=False, color="g"))
+    ax.plot(*scenario.goal, "g*", ms=10, label="goal")
+    ax.set_aspect("equal")
+    ax.set_xlabel("X (m)")
+    ax.set_ylabel("Y (m)")
+    ax.legend(fontsize=8, loc="best")
+    ax.set_title(f"mission {s.mission}: {s.plan.plan if s.plan else 'no plan'}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+async def run_sitl(scenario_path: Path, missions: int, speed: float, rate: float, out: Path,
+                   seed: int = 0) -> list[MissionSummary]:
+    """Fly the missions; returns their summaries."""
+    scenario = load_scenario(scenario_path)
+    try:
+        limits = load_vessel(vessel_ref(scenario_path)).limits
+    except ModelError as exc:
+        raise UserError(str(exc)) from None
+    clock = ScaledClock(speed)
+    bus = Bus(clock)
+    declare_topics(bus)
+    with tempfile.TemporaryDirectory(prefix="usv-sitl-") as tmp:
+        world = SitlWorld(scenario, limits, Path(tmp), clock, seed=seed)
+        config = load_config(sitl_config(world, scenario_path, out.resolve(),
+                                         control_rate_hz=rate))
+        stop = asyncio.Event()
+        world_task = asyncio.create_task(world.run())
+        daemon = asyncio.create_task(run_daemon(config, bus, stop))
+        try:
+            return await fly(world, bus, missions)
+        finally:
+            stop.set()
+            await daemon
+            world_task.cancel()
+            await asyncio.gather(world_task, return_exceptions=True)
+            world.positioning.device.unplug()
+            world.compass.device.unplug()
+            world.rc.device.unplug()
+
+
+def main(args: argparse.Namespace) -> int:
+    """Run `usv sitl`."""
+    if args.missions < 1:
+        raise UserError("--missions must be at least 1")
+    if not (args.speed > 0 and math.isfinite(args.speed)) or args.speed > 20:
+        raise UserError("--speed must be a number in (0, 20]")
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    out = args.out
+    if args.fresh:
+        (out / "state" / "learned_model.json").unlink(missing_ok=True)
+    scenario = load_scenario(args.scenario)
+    summaries = asyncio.run(run_sitl(Path(args.scenario), args.missions, args.speed,
+                                     args.rate, out, args.seed))
+    config_free = ["b3"]
+    free = [n for n in PARAM_NAMES if n in config_free]
+    out.mkdir(parents=True, exist_ok=True)
+    for s in summaries:
+        print("\n".join(summary_lines(s, free)))
+        png = out / f"mission{s.mission}.png"
+        plot_mission(s, scenario, png)
+        print(f"  plot       {png}")
+    print(f"log and model under {out}/log and {out}/state")
+    reached = all(s.result is not None and s.result.reached for s in summaries)
+    return 0 if reached else 1

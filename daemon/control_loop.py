@@ -1,0 +1,283 @@
+"""The fixed-rate control loop: modes, plan execution, control law, thrust allocation.
+
+Scheduled against absolute deadlines t0 + k T on the injected clock, so it never drifts; a
+period that ends after the next deadline is an overrun (counted, the missed deadlines
+skipped). Each period it reads the latest estimate (moved to now with the model's mean),
+the RC and the sensors' ages, lets ``daemon.modes`` decide the mode, and then:
+
+* MANUAL: throttle and azimuth from the sticks;
+* HOLD: zero throttle, azimuth held;
+* AUTO: on entering, a PlanRequest from the current pose; once the plan arrives, the plan
+  executor (maneuver, reference, termination criteria of 3.6.6), the shared control law
+  (3.40) and the allocation of (tau_x, tau_y) to signed thrust and an azimuth nearest the
+  current one, saturated and slewed at the servo's rate. Poses, the applied thrust and
+  times are collected per maneuver and handed to the learner when the maneuver ends;
+  redesigned controllers replace those of the remaining maneuvers. The end of the plan is
+  the end of the mission: MissionResult, then HOLD.
+
+Without arming the throttle is zero whatever the mode. The command is published on
+``actuator``; the actuator task sends it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from algorithms.allocation import allocate, slew_azimuth
+from algorithms.estimator import Estimate, EstimatorNoise, predict
+from algorithms.execution import PlanExecutor
+from algorithms.learning import LearningData, accelerations_from_pose
+from algorithms.model import VesselModel
+from daemon.bus import Bus
+from daemon.config import DaemonConfig
+from daemon.handoff import ControllerUpdate, ManeuverData, PlanReady
+from daemon.messages import (
+    ActuatorCommand,
+    Event,
+    LoopTiming,
+    ManeuverProgress,
+    MissionResult,
+    Mode,
+    ModeState,
+    PlanRequest,
+    Severity,
+    VehicleState,
+)
+from daemon.modes import Health, ModeManager
+
+TIMING_WINDOW = 600
+"""Periods over which lateness percentiles are published (a minute at 10 Hz)."""
+
+
+def empty_learning_data() -> LearningData:
+    """No learning samples (a maneuver too short for one)."""
+    return LearningData(np.zeros((0, 3)), np.zeros((0, 2)), np.zeros(0), np.zeros(0),
+                        np.zeros((0, 3)), np.zeros(0))
+
+
+class Execution:
+    """One plan being flown: its executor and the samples of the current maneuver."""
+
+    def __init__(self, ready: PlanReady, every: int) -> None:
+        self.request_id = ready.request_id
+        self.plan = ready.plan
+        self.executor = PlanExecutor(ready.plan, ready.controllers, 1)
+        self.every = every
+        self.rows: list[tuple[float, float, float, float, float, float]] = []
+        self.elapsed = 0.0
+
+    def learning_data(self) -> LearningData:
+        """The current maneuver's samples as learning data; cleared for the next."""
+        rows, self.rows = np.array(self.rows), []
+        if len(rows) < self.every + 2:
+            return empty_learning_data()
+        eta = rows[:, 1:4].copy()
+        eta[:, 2] = np.unwrap(eta[:, 2])
+        return accelerations_from_pose(rows[:, 0], eta, rows[:, 4:6], self.every)
+
+
+class ControlLoop:
+    """The loop task (see the module docstring)."""
+
+    def __init__(self, bus: Bus, config: DaemonConfig) -> None:
+        self.bus, self.config = bus, config
+        self.period_ns = round(1e9 / config.control_rate_hz)
+        self.vessel: VesselModel = config.vessel
+        self.limits = config.vessel.limits
+        self.modes = ModeManager(config.rc, config.failsafe, config.compass.stale_s,
+                                 config.positioning.stale_s)
+        self.every = round(config.control_rate_hz / config.learning_rate_hz)
+        self.noise = EstimatorNoise()
+        self.azimuth = 0.0
+        self.request_id = 0
+        self.execution: Execution | None = None
+        self.ticks = 0
+        self.overruns = 0
+        self.lateness_ns: deque[int] = deque(maxlen=TIMING_WINDOW)
+        self.max_late_ns = 0
+        self._last_tick_ns: int | None = None
+        self._last_mode: ModeState | None = None
+        self._subs = {name: bus[name].subscribe(16) for name in
+                      ("plan_ready", "plan_failure", "learner", "controllers", "model")}
+
+    # --- scheduling ---------------------------------------------------------------------
+
+    async def run(self) -> None:
+        """Tick at the fixed rate until cancelled."""
+        clock = self.bus.clock
+        t0 = clock.now_ns()
+        k = 0
+        while True:
+            deadline = t0 + k * self.period_ns
+            await clock.sleep_until(deadline)
+            now = clock.now_ns()
+            late = max(now - deadline, 0)
+            self.lateness_ns.append(late)
+            self.max_late_ns = max(self.max_late_ns, late)
+            self.tick(now)
+            k += 1
+            done = clock.now_ns()
+            if done > t0 + k * self.period_ns:
+                self.overruns += 1
+                k = math.ceil((done - t0) / self.period_ns)
+            if self.ticks % max(1, round(self.config.control_rate_hz)) == 0:
+                self._publish_timing(done)
+
+    def _publish_timing(self, now: int) -> None:
+        late = np.array(self.lateness_ns) / 1e6
+        self.bus["timing"].publish(LoopTiming(
+            now, self.ticks, self.overruns, self.period_ns / 1e6, float(np.percentile(late, 50)),
+            float(np.percentile(late, 99)), self.max_late_ns / 1e6))
+
+    # --- one period ---------------------------------------------------------------------
+
+    def tick(self, now: int) -> None:
+        """One control period at time ``now`` (ns)."""
+        self.ticks += 1
+        dt = self.period_ns / 1e9 if self._last_tick_ns is None else (
+            now - self._last_tick_ns) / 1e9
+        self._last_tick_ns = now
+        was_auto = self.modes.mode is Mode.AUTO
+        self._drain()
+        rc = self.bus["rc"].latest
+        estimate = self._estimate(now)
+        decision = self.modes.update(now, rc.value if rc else None, self._health(now))
+        if decision.entered_auto:
+            self._request_plan(now, estimate)
+        if was_auto and decision.mode is not Mode.AUTO and self.execution is not None:
+            reason = decision.failsafe or "left AUTO"
+            self._end_mission(now, estimate, reason=f"aborted: {reason}")
+        throttle, tau = 0.0, (0.0, 0.0)
+        target = self.azimuth
+        if decision.mode is Mode.MANUAL and rc is not None and rc.value.signal_ok:
+            throttle = rc.value.throttle
+            target = rc.value.azimuth * self.limits.azimuth_max_rad
+        elif decision.mode is Mode.AUTO and self.execution is not None and estimate is not None:
+            throttle, target, tau = self._execute(now, dt, estimate)
+        if not decision.armed:
+            throttle = 0.0
+        self.azimuth = float(slew_azimuth(np.array(self.azimuth), np.array(target),
+                                          self.period_ns / 1e9, self.limits))
+        self.bus["actuator"].publish(ActuatorCommand(now, float(throttle), self.azimuth, tau))
+        for severity, text in decision.events:
+            self.bus["events"].publish(Event(now, severity, "modes", text))
+        mode = ModeState(now, decision.mode, decision.armed, decision.failsafe)
+        last = self._last_mode
+        if last is None or (last.mode, last.armed, last.failsafe) != (
+                mode.mode, mode.armed, mode.failsafe) or now - last.t_ns >= 1e9:
+            self.bus["mode"].publish(mode)
+            self._last_mode = mode
+
+    def _drain(self) -> None:
+        for name, sub in self._subs.items():
+            while (item := sub.get_nowait()) is not None:
+                value = item.value
+                current = getattr(value, "request_id", None) == self.request_id
+                if name == "model":
+                    self.vessel = self.vessel.with_beta(np.array(value.beta))
+                elif name == "plan_ready" and current and self.modes.mode is Mode.AUTO:
+                    self.execution = Execution(value, self.every)
+                    self._event(Severity.INFO, f"executing plan {value.message.plan}")
+                elif name == "plan_failure" and current:
+                    self.modes.trip("planner_failure", value.reason)
+                elif name == "learner" and current and value.refused is not None:
+                    self.modes.trip("learner_refusal", value.refused)
+                elif (name == "controllers" and current and self.execution is not None
+                      and isinstance(value, ControllerUpdate)):
+                    self.execution.executor.replace_controllers(value.from_index,
+                                                                value.controllers)
+
+    def _estimate(self, now: int) -> Estimate | None:
+        latest = self.bus["state"].latest
+        if latest is None:
+            return None
+        s: VehicleState = latest.value
+        est = Estimate(s.t_ns / 1e9, np.array([*s.pose, *s.nu]), np.array(s.cov).reshape(6, 6))
+        out = self.bus["actuator_output"].latest
+        force = np.zeros(2)
+        if out is not None:
+            thrust = out.value.throttle * float(self.limits.thrust_max)
+            force = thrust * np.array([math.cos(out.value.azimuth), math.sin(out.value.azimuth)])
+        return predict(est, self.vessel, force, now / 1e9, self.noise)
+
+    def _health(self, now: int) -> Health:
+        def age(name: str) -> float | None:
+            latest = self.bus[name].latest
+            return None if latest is None else (now - latest.value.t_ns) / 1e9
+
+        state = self.bus["state"].latest
+        return Health(age("heading"), age("position"),
+                      state.value.position_std if state else None,
+                      state.value.heading_std if state else None)
+
+    def _request_plan(self, now: int, estimate: Estimate | None) -> None:
+        self.request_id += 1
+        self.execution = None
+        if estimate is None:
+            self.modes.trip("planner_failure", "no state estimate to plan from")
+            return
+        pose = tuple(float(x) for x in estimate.pose)
+        self.bus["plan_request"].publish(
+            PlanRequest(now, self.request_id, pose, (0.0, 0.0, 0.0)))  # type: ignore[arg-type]
+
+    def _execute(self, now: int, dt: float, est: Estimate) -> tuple[float, float, tuple]:
+        ex = self.execution
+        assert ex is not None
+        nu, eta = est.nu[None, :], est.pose[None, :]
+        index = int(ex.executor.k[0])
+        tau = ex.executor.command(nu, eta)[0]
+        thrust, target = allocate(tau, np.array(self.azimuth), self.limits)
+        out = self.bus["actuator_output"].latest
+        applied = (0.0, 0.0)
+        if out is not None:
+            t_applied = out.value.throttle * float(self.limits.thrust_max)
+            applied = (t_applied * math.cos(out.value.azimuth),
+                       t_applied * math.sin(out.value.azimuth))
+        ex.rows.append((now / 1e9, *map(float, est.pose), *applied))
+        switched = ex.executor.advance(dt, eta)
+        ex.elapsed += dt
+        m = ex.plan.maneuvers[index]
+        if switched[0]:
+            self.bus["maneuver_data"].publish(
+                ManeuverData(ex.request_id, index, m.letter, ex.learning_data()))
+        ref = m.reference(ex.executor.tau[0] if not switched[0] else m.duration)
+        d = est.pose[:2] - ref[:2]
+        cross = float(-math.sin(ref[2]) * d[0] + math.cos(ref[2]) * d[1])
+        self.bus["progress"].publish(ManeuverProgress(
+            now, index, m.letter, float(ex.executor.tau[0]), cross,
+            float(np.hypot(*(m.end[:2] - est.pose[:2])))))
+        if ex.executor.done[0]:
+            self._end_mission(now, est, reason="plan complete")
+            return 0.0, self.azimuth, (0.0, 0.0)
+        throttle = float(thrust) / float(self.limits.thrust_max)
+        return throttle, float(target), (float(tau[0]), float(tau[1]))
+
+    def _end_mission(self, now: int, est: Estimate | None, reason: str) -> None:
+        ex = self.execution
+        assert ex is not None
+        self.execution = None
+        mission = self.bus["mission"].latest
+        distance, reached = math.nan, False
+        if mission is not None and est is not None:
+            goal = np.array(mission.value.goal)
+            distance = float(np.hypot(*(est.pose[:2] - goal)))
+            reached = distance <= mission.value.goal_tolerance
+        if reason != "plan complete" and ex.rows:
+            index = int(ex.executor.k[0])
+            self.bus["maneuver_data"].publish(ManeuverData(
+                ex.request_id, index, ex.plan.maneuvers[index].letter, ex.learning_data()))
+        outcome = "reached the goal" if reached else "did not reach the goal"
+        self.bus["mission_result"].publish(MissionResult(
+            now, ex.request_id, reached, distance, ex.elapsed, ex.executor.timeouts, reason))
+        text = (f"mission {reason}: {outcome} ({distance:.2f} m from it) after "
+                f"{ex.elapsed:.1f} s")
+        if reason == "plan complete":
+            self.modes.mission_complete(text)
+        else:
+            self._event(Severity.WARNING, text)
+
+    def _event(self, severity: Severity, text: str) -> None:
+        self.bus["events"].publish(Event(self.bus.clock.now_ns(), severity, "control", text))

@@ -1,0 +1,123 @@
+"""The device tasks: each driver of ``drivers/`` started from the config, publishing on the bus.
+
+Drivers publish (measurement, health) through a callback; here the callbacks turn them
+into bus messages (``heading``, ``position``, ``rc``, ``actuator_output``) and a
+``driver_status`` beside each. The actuator task also follows the ``actuator`` topic: every
+command the control loop publishes becomes the driver's command, and the driver falls back
+to zero thrust by itself when commands stop (its command timeout). Every driver stamps its
+data with the daemon's clock.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+
+from daemon.bus import Bus
+from daemon.config import DaemonConfig
+from daemon.messages import (
+    ActuatorFeedback,
+    DriverStatus,
+    HeadingMeasurement,
+    PositionFix,
+    RcInput,
+)
+from drivers.actuators import ActuatorDriver, ActuatorOutput, SysfsPwmOutput, maestro_output
+from drivers.common import DriverHealth
+from drivers.positioning import PositioningDriver, PositionMeasurement
+from drivers.rc import SBUS_BAUDRATE, PpmStreamDecoder, RcReceiver, RcState, SbusStreamDecoder
+from drivers.serial_link import SerialLink
+from drivers.tcm2 import CompassMeasurement, Tcm2Driver
+
+
+def _status(bus: Bus, health: DriverHealth) -> None:
+    bus["driver_status"].publish(DriverStatus(
+        health.name, health.connected, health.state, health.rate_hz, health.last_good_ns,
+        health.checksum_errors, health.resyncs, health.dropped_frames, health.reconnects))
+
+
+async def compass_task(bus: Bus, config: DaemonConfig) -> None:
+    """The TCM2 compass: configured at start, then headings at 8 Hz."""
+
+    def publish(m: CompassMeasurement, health: DriverHealth) -> None:
+        bus["heading"].publish(HeadingMeasurement(m.t_ns, m.psi, m.pitch, m.roll))
+        _status(bus, health)
+
+    await Tcm2Driver(config.compass.port, publish, frame=config.compass.frame,
+                     clock=bus.clock.now_ns).run()
+
+
+async def positioning_task(bus: Bus, config: DaemonConfig) -> None:
+    """The HX900 ultrasonic positioning behind its radio modem."""
+
+    def publish(m: PositionMeasurement, health: DriverHealth) -> None:
+        xy = (float(m.xy[0]), float(m.xy[1]))
+        cov = tuple(float(c) for c in m.covariance.ravel())
+        bus["position"].publish(PositionFix(m.t_ns, xy, cov))  # type: ignore[arg-type]
+        _status(bus, health)
+
+    cfg = config.positioning
+    await PositioningDriver(cfg.port, publish, baseline=cfg.baseline, grammar_name=cfg.grammar,
+                            clock=bus.clock.now_ns).run()
+
+
+async def rc_task(bus: Bus, config: DaemonConfig) -> None:
+    """The RC receiver (SBUS or PPM capture): sticks, mode switch, signal loss."""
+
+    def publish(state: RcState, health: DriverHealth) -> None:
+        switch = state.switch.name if state.switch is not None else None
+        bus["rc"].publish(RcInput(state.t_ns, state.signal_ok, state.throttle, state.azimuth,
+                                  switch, state.reason))
+        _status(bus, health)
+
+    cfg = config.rc
+    health = DriverHealth("rc")
+    if cfg.protocol == "sbus":
+        link = SerialLink(cfg.port, SBUS_BAUDRATE, health=health, parity="E", stopbits=2)
+        decoder = SbusStreamDecoder()
+    else:
+        link = SerialLink(cfg.port, 115_200, health=health)
+        decoder = PpmStreamDecoder()
+    await RcReceiver(link, decoder, cfg.config, health=health, publish=publish,
+                     clock=bus.clock.now_ns).run()
+
+
+def actuator_driver(bus: Bus, config: DaemonConfig) -> ActuatorDriver:
+    """The output driver of the configured backend, publishing what it sends."""
+    cfg = config.actuators
+    health = DriverHealth("actuators")
+    neutral = cfg.calibration.neutral_pulses()
+    if cfg.backend == "sysfs":
+        output = SysfsPwmOutput(neutral, health=health, chip=cfg.chip, root=cfg.sysfs_root)
+    else:
+        output = maestro_output(cfg.port, neutral, health=health)
+
+    def publish(out: ActuatorOutput, h: DriverHealth) -> None:
+        bus["actuator_output"].publish(
+            ActuatorFeedback(out.t_ns, out.throttle, out.azimuth_rad, out.fresh_command))
+        if h.samples % 25 == 1 or h.state != "ok":
+            _status(bus, h)
+
+    return ActuatorDriver(output, cfg.calibration, health=health, publish=publish,
+                          period_s=cfg.period_s, command_timeout_s=cfg.command_timeout_s,
+                          clock=bus.clock.now_ns)
+
+
+async def actuator_task(bus: Bus, config: DaemonConfig) -> None:
+    """Follow the control loop's commands; neutral at start, on errors and on the way out."""
+    driver = actuator_driver(bus, config)
+    commands = bus["actuator"].subscribe(4)
+
+    async def follow() -> None:
+        while True:
+            cmd = (await commands.get()).value
+            driver.command(cmd.throttle, cmd.azimuth)
+
+    follower = asyncio.create_task(follow())
+    try:
+        await driver.run()
+    finally:
+        follower.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await follower
+        commands.close()

@@ -1,0 +1,314 @@
+"""The planner service: plans in a worker process, so the control loop never waits on it.
+
+Each PlanRequest (from the control loop on entering AUTO) is solved in a spawned worker
+process on the latest mission and the model in force. A newer request cancels an older one:
+the worker computing the old plan is terminated and a fresh worker takes the new request.
+A plan is published twice: as a PlanMessage (plan string and JSON, predicted mean path and
+cross-track sd, Phit, cost) for telemetry and the log, then as PlanReady with its
+controllers for the control loop. A planner error or a worker that dies is a PlanFailure.
+
+Until ``algorithms.planner`` lands, :func:`fallback_plan` stands in for it: the direct
+waypoint plan to the goal and the plans through one or two corners of the obstacles
+(grown by a margin), each scored by the error prediction of Algorithm 5 with an
+approximate Phit (below), the cheapest T / (1 - Phit) (3.148) chosen.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import itertools
+import json
+import logging
+import math
+import multiprocessing
+import time
+from dataclasses import dataclass, replace
+from multiprocessing.connection import Connection
+from typing import Any
+
+import numpy as np
+from scipy.stats import norm
+from shapely.geometry import LineString, Point, Polygon
+
+from algorithms.error_stats import CROSS, ErrorPrediction, plan_controllers, predict
+from algorithms.maneuvers import Plan, PlanError, PlanItem, build_plan
+from algorithms.model import VesselModel
+from algorithms.plan_io import format_plan, plan_to_json
+from algorithms.scenario import Scenario
+from daemon.bus import Bus
+from daemon.handoff import PlanReady
+from daemon.messages import (
+    Event,
+    Mission,
+    PlanFailure,
+    PlanMessage,
+    PlanRequest,
+    Severity,
+)
+
+log = logging.getLogger(__name__)
+
+CORNER_MARGIN_M = 0.6
+"""How far the fallback's detour waypoints sit outside an obstacle's corners."""
+PATH_POINTS = 60
+
+
+@dataclass(frozen=True)
+class PlanJob:
+    """What a worker needs: the problem (scenario with the model in force) and the start."""
+
+    request_id: int
+    scenario: Scenario
+    start: np.ndarray
+
+
+@dataclass(frozen=True)
+class PlanOutcome:
+    """A worker's answer: a plan with its controllers and summary, or an error line."""
+
+    request_id: int
+    plan: Plan | None = None
+    controllers: tuple = ()
+    p_hit: float = 0.0
+    cost: float = 0.0
+    iterations: int = 0
+    planner: str = ""
+    mean_path: tuple = ()
+    cross_track_std: tuple = ()
+    error: str = ""
+
+
+# --- the fallback planner ------------------------------------------------------------------
+
+
+def approximate_p_hit(pred: ErrorPrediction, obstacles: tuple[Polygon, ...]) -> float:
+    """The largest probability over the prediction's samples of being inside an obstacle.
+
+    At each sample the position error is Gaussian (3.66); the probability of crossing into
+    the nearest obstacle is Phi(-d / sigma_n) with d the distance of the mean to it and
+    sigma_n the sd along the direction to it. The maximum over samples is a lower bound of
+    the thesis's Phit (Algorithms 6-7 account for every gate; the fallback does not).
+    """
+    if not obstacles:
+        return 0.0
+    cov = pred.global_cov[:, 3:5, 3:5]
+    worst = 0.0
+    for mean, sigma in zip(pred.mean_pose[:, :2], cov, strict=True):
+        p = Point(mean)
+        for poly in obstacles:
+            if poly.contains(p):
+                return 1.0
+            nearest = np.array(poly.exterior.interpolate(poly.exterior.project(p)).coords[0])
+            d_vec = nearest - mean
+            d = float(np.hypot(*d_vec))
+            n = d_vec / max(d, 1e-12)
+            sd = math.sqrt(max(float(n @ sigma @ n), 1e-12))
+            worst = max(worst, float(norm.sf(d / sd)))
+    return worst
+
+
+def _detours(obstacles: tuple[Polygon, ...]) -> list[tuple[float, float]]:
+    corners = []
+    for poly in obstacles:
+        grown = poly.buffer(CORNER_MARGIN_M, join_style="mitre")
+        corners += [(float(x), float(y)) for x, y in grown.exterior.coords[:-1]]
+    return corners
+
+
+def fallback_plan(scenario: Scenario, start: np.ndarray) -> tuple[Plan, ErrorPrediction, float,
+                                                                      float, int]:
+    """The cheapest of the direct and one- or two-corner waypoint plans (see module doc)."""
+    trims = scenario.trims()
+    corners = _detours(scenario.obstacles)
+    candidates = [[PlanItem("w")]]
+    candidates += [[PlanItem("w", waypoint=c), PlanItem("w")] for c in corners]
+    candidates += [[PlanItem("w", waypoint=a), PlanItem("w", waypoint=b), PlanItem("w")]
+                   for a, b in itertools.permutations(corners, 2)]
+    best = None
+    tried = 0
+    for items in candidates:
+        try:
+            plan = build_plan(items, start, trims, trim_duration=scenario.trim_duration,
+                              goal=scenario.goal, start_letter="e")
+        except PlanError:
+            continue
+        _, pose, _ = plan.reference(np.linspace(0.0, plan.duration, PATH_POINTS))
+        path = LineString(pose[:, :2])
+        if any(path.intersects(poly) for poly in scenario.obstacles):
+            continue
+        if best is not None and plan.duration >= best[3]:
+            continue  # cost >= duration: cannot beat the best
+        tried += 1
+        pred = predict(plan, scenario.vessel, dt=1.0)
+        p_hit = approximate_p_hit(pred, scenario.obstacles)
+        cost = plan.duration / max(1.0 - p_hit, 1e-9)
+        if best is None or cost < best[3]:
+            best = (plan, pred, p_hit, cost)
+    if best is None:
+        raise PlanError("no direct or one- or two-corner waypoint path avoids the obstacles")
+    return (*best, tried)
+
+
+# --- the worker ----------------------------------------------------------------------------
+
+
+def compute_plan(job: PlanJob) -> PlanOutcome:
+    """Solve one job (runs in the worker process)."""
+    try:
+        try:
+            from algorithms import planner  # type: ignore[attr-defined]
+        except ImportError:
+            planner = None
+        if planner is not None:
+            problem = planner.PlanningProblem.from_scenario(job.scenario, start=job.start,
+                                                            start_letter="e")
+            result = planner.plan(problem)
+            plan, pred, p_hit, cost = result.plan, result.prediction, result.p_hit, result.cost
+            iterations, name = int(result.iterations), "algorithms.planner"
+        else:
+            plan, pred, p_hit, cost, iterations = fallback_plan(job.scenario, job.start)
+            name = "fallback (algorithms.planner absent)"
+        controllers = plan_controllers(job.scenario.vessel, plan)
+    except (ValueError, ArithmeticError) as exc:  # NoPlanError, PlanError, ControlError
+        reason = getattr(exc, "reason", None) or str(exc)
+        return PlanOutcome(job.request_id, error=f"{type(exc).__name__}: {reason}")
+    step = max(1, len(pred.t) // PATH_POINTS)
+    return PlanOutcome(
+        job.request_id, plan, controllers, float(p_hit), float(cost), iterations, name,
+        tuple((float(x), float(y)) for x, y in pred.mean_pose[::step, :2]),
+        tuple(float(s) for s in pred.std(CROSS)[::step]),
+    )
+
+
+def _serve(conn: Connection) -> None:
+    """The worker's loop: a job in, an outcome out, until the daemon closes the pipe."""
+    with contextlib.suppress(EOFError, KeyboardInterrupt):
+        while True:
+            conn.send(compute_plan(conn.recv()))
+
+
+class PlanWorker:
+    """One spawned worker process and its pipe."""
+
+    def __init__(self) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.process = ctx.Process(target=_serve, args=(child,), name="usv-planner",
+                                   daemon=True)
+        self.process.start()
+        child.close()
+
+    async def solve(self, job: PlanJob) -> PlanOutcome:
+        """Send a job and wait (in a thread) for its outcome; EOFError if the worker dies."""
+        self.conn.send(job)
+        return await asyncio.to_thread(self.conn.recv)
+
+    def kill(self) -> None:
+        """Terminate the worker now and reap it."""
+        if self.process.is_alive():
+            self.process.kill()
+        self.process.join(timeout=5.0)
+        self.conn.close()
+
+
+def mission_scenario(base: Scenario, mission: Mission, model: VesselModel) -> Scenario:
+    """The planning problem: the base scenario's speeds with the mission's goal and
+    obstacles, and the model in force."""
+    obstacles = tuple(Polygon(o.vertices) for o in mission.obstacles)
+    return replace(base, vessel=model, goal=tuple(mission.goal),
+                   goal_tolerance=mission.goal_tolerance, obstacles=obstacles)
+
+
+class PlannerService:
+    """The bus task: PlanRequest in, PlanMessage + PlanReady or PlanFailure out."""
+
+    def __init__(self, bus: Bus, base: Scenario | None, vessel: VesselModel,
+                 timeout_s: float = 60.0) -> None:
+        self.bus, self.base, self.vessel, self.timeout_s = bus, base, vessel, timeout_s
+        self.worker: PlanWorker | None = None
+
+    async def run(self) -> None:
+        """Serve requests until cancelled; the worker is killed on the way out."""
+        requests = self.bus["plan_request"].subscribe(8)
+        self.worker = PlanWorker()
+        current: asyncio.Task | None = None
+        try:
+            while True:
+                request = (await requests.get()).value
+                if current is not None and not current.done():
+                    current.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await current
+                    self._event(Severity.INFO, f"plan request {request.request_id} "
+                                "supersedes the one being computed")
+                current = asyncio.create_task(self._solve(request))
+        finally:
+            if current is not None:
+                current.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await current
+            if self.worker is not None:
+                self.worker.kill()
+
+    def _event(self, severity: Severity, text: str) -> None:
+        self.bus["events"].publish(Event(self.bus.clock.now_ns(), severity, "planner", text))
+
+    def _fail(self, request_id: int, reason: str) -> None:
+        self._event(Severity.WARNING, f"plan request {request_id} failed: {reason}")
+        self.bus["plan_failure"].publish(PlanFailure(self.bus.clock.now_ns(), request_id, reason))
+
+    def _job(self, request: PlanRequest) -> PlanJob | str:
+        mission = self.bus["mission"].latest
+        if mission is None or self.base is None:
+            return "no mission: set one in the config's 'mission' key or from a ground station"
+        model_msg: Any = self.bus["model"].latest
+        model = self.vessel
+        if model_msg is not None:
+            model = model.with_beta(np.array(model_msg.value.beta))
+        scenario = mission_scenario(self.base, mission.value, model)
+        return PlanJob(request.request_id, scenario, np.array(request.start, dtype=float))
+
+    async def _solve(self, request: PlanRequest) -> None:
+        job = self._job(request)
+        if isinstance(job, str):
+            self._fail(request.request_id, job)
+            return
+        assert self.worker is not None
+        started = time.monotonic()
+        try:
+            outcome = await asyncio.wait_for(self.worker.solve(job), self.timeout_s)
+        except asyncio.CancelledError:
+            self._replace_worker()
+            raise
+        except (EOFError, OSError, TimeoutError) as exc:
+            code = self.worker.process.exitcode
+            self._replace_worker()
+            what = (f"planner worker died (exit code {code})" if not isinstance(exc, TimeoutError)
+                    else f"planner took longer than {self.timeout_s:g} s")
+            self._fail(request.request_id, what)
+            return
+        if outcome.plan is None:
+            self._fail(request.request_id, outcome.error)
+            return
+        self._publish(outcome, time.monotonic() - started)
+
+    def _replace_worker(self) -> None:
+        assert self.worker is not None
+        self.worker.kill()
+        self.worker = PlanWorker()
+
+    def _publish(self, outcome: PlanOutcome, wall_time_s: float) -> None:
+        plan = outcome.plan
+        assert plan is not None
+        now = self.bus.clock.now_ns()
+        message = PlanMessage(
+            now, format_plan(plan), json.dumps(plan_to_json(plan)), plan.duration,
+            outcome.p_hit, outcome.cost, outcome.iterations, wall_time_s, outcome.mean_path,
+            outcome.cross_track_std, outcome.request_id, outcome.planner)
+        self.bus["plan"].publish(message)
+        self._event(Severity.INFO, f"plan {message.plan} ({plan.duration:.1f} s, Phit "
+                    f"{outcome.p_hit:.3f}, cost {outcome.cost:.1f}) by {outcome.planner} "
+                    f"in {wall_time_s:.2f} s")
+        self.bus["plan_ready"].publish(
+            PlanReady(outcome.request_id, plan, tuple(outcome.controllers), message))

@@ -1,0 +1,261 @@
+"""Software in the loop: the true plant with its device twins, and the daemon flying missions.
+
+:class:`SitlWorld` is the water and the hardware: the nonlinear plant of ``sim.plant``
+(one run) stepping in real time scaled by ``speed``, the compass and positioning twins
+writing their wire formats into pseudo-terminals from the plant's true pose, an SBUS
+receiver twin carrying the pilot's sticks and switch, and a sysfs PWM tree whose pulses
+(as the real output driver writes them) are the plant's throttle and azimuth.
+:func:`sitl_config` writes a daemon configuration whose ports are those twins.
+:class:`ScaledClock` is the daemon's clock at that speed; the twins' rates are scaled to
+match, so every rate is its real one in simulated time.
+
+:func:`fly` arms through the RC stick gesture, switches to AUTO with the RC switch, waits
+for the plan and the mission's end, collects what the daemon published, and between
+missions puts the vessel back at the start (the crew carrying the boat back).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from algorithms.allocation import applied_force
+from algorithms.model import ActuatorLimits, VesselModel
+from algorithms.scenario import Scenario
+from daemon.bus import Bus
+from daemon.messages import MissionResult, ModelMessage, PlanMessage
+from drivers.actuators import ActuatorCalibration
+from drivers.positioning import Baseline
+from drivers.rc import RcConfig, SwitchPosition
+from sim.plant import Plant, PlantState
+from sim.twins.actuators import PwmSysfsTwin
+from sim.twins.compass import CompassTruth, CompassTwin
+from sim.twins.positioning import PositioningTwin
+from sim.twins.rc import SbusTwin
+
+PLANT_DT = 0.02
+COMPASS_HZ = 8.0
+POSITIONING_HZ = 1.75
+MISSION_TIMEOUT_S = 400.0
+"""Simulated time a mission may take, planning included, before the harness gives up."""
+HEADING_NOISE_DEG = 0.5
+RANGE_NOISE_M = 0.01
+
+
+class ScaledClock:
+    """Monotonic time running ``speed`` times faster than the wall clock (from creation)."""
+
+    def __init__(self, speed: float = 1.0) -> None:
+        if not speed > 0:
+            raise ValueError(f"speed must be positive, got {speed}")
+        self.speed = speed
+        self._t0 = time.monotonic_ns()
+
+    def now_ns(self) -> int:
+        """Scaled monotonic time in ns."""
+        return self._t0 + int((time.monotonic_ns() - self._t0) * self.speed)
+
+    async def sleep_until(self, deadline_ns: int) -> None:
+        """Sleep until the scaled clock reaches ``deadline_ns``."""
+        delay = (deadline_ns - self.now_ns()) / 1e9 / self.speed
+        if delay > 0:
+            await asyncio.sleep(delay)
+
+    async def sleep(self, seconds: float) -> None:
+        """Sleep ``seconds`` of scaled time."""
+        await asyncio.sleep(seconds / self.speed)
+
+
+def scenario_baseline(scenario: Scenario) -> Baseline:
+    """Two pilots 2 m beyond the mission area's +Y edge, facing it, spanning it in X."""
+    pts = [scenario.start[:2], np.array(scenario.goal)]
+    for poly in scenario.obstacles:
+        pts += [np.array(c) for c in poly.exterior.coords]
+    pts = np.array(pts)
+    y = float(pts[:, 1].max()) + 2.0
+    a, b = (float(pts[:, 0].max()) + 1.5, y), (float(pts[:, 0].min()) - 1.5, y)
+    return Baseline(ids=(1, 2), positions=(a, b), water_side="left")
+
+
+def vessel_ref(scenario_path: Path) -> str:
+    """The scenario file's ``vessel`` key as the daemon config should name it."""
+    data = tomllib.loads(Path(scenario_path).read_text(encoding="utf-8"))
+    ref = data.get("vessel", "icebreaker")
+    candidate = Path(scenario_path).parent / ref
+    return str(candidate.resolve()) if candidate.suffix == ".toml" else ref
+
+
+class SitlWorld:
+    """The plant and its twins; run :meth:`run` as a task."""
+
+    def __init__(self, scenario: Scenario, limits: ActuatorLimits, workdir: Path,
+                 clock: ScaledClock, *, seed: int = 0) -> None:
+        self.scenario = scenario
+        self.truth: VesselModel = replace(scenario.vessel, limits=limits)
+        self.clock = clock
+        self.workdir = Path(workdir)
+        self.plant = Plant(self.truth, np.random.default_rng(seed), dt=PLANT_DT)
+        self.state = PlantState.at(1, scenario.start)
+        self.calibration = ActuatorCalibration.from_limits(limits)
+        self.baseline = scenario_baseline(scenario)
+        self.compass = CompassTwin(lambda: CompassTruth(float(self.state.eta[0, 2])),
+                                   heading_noise_deg=HEADING_NOISE_DEG,
+                                   link_path=self.workdir / "compass", seed=seed + 1)
+        self.positioning = PositioningTwin(
+            lambda: (float(self.state.eta[0, 0]), float(self.state.eta[0, 1])),
+            baseline=self.baseline, range_noise_m=RANGE_NOISE_M, drop_probability=0.03,
+            link_path=self.workdir / "positioning", seed=seed + 2)
+        self.rc_config = RcConfig()
+        self.rc = SbusTwin(self.workdir / "rc", self.rc_config)
+        self.pwm = PwmSysfsTwin(self.workdir / "pwm", self.calibration)
+        self.t = 0.0
+        self.track: list[tuple[float, float, float, float]] = []
+
+    async def run(self) -> None:
+        """Step the plant and run the twins until cancelled."""
+        async with asyncio.TaskGroup() as group:
+            for twin in (self.compass, self.positioning, self.rc, self.pwm):
+                group.create_task(twin.run())
+            group.create_task(self._step())
+
+    def teleport(self, pose: np.ndarray) -> None:
+        """Put the vessel at ``pose``, at rest (carried back to the start)."""
+        self.state = PlantState.at(1, pose)
+
+    def force(self) -> np.ndarray:
+        """The force the thruster applies as the PWM pulses command it (zero until both
+        channels pulse)."""
+        inputs = self.pwm.inputs()
+        if inputs is None:
+            return np.zeros((1, 2))
+        thrust = inputs.throttle * float(self.truth.limits.thrust_max)
+        return applied_force(np.array([thrust]), np.array([inputs.azimuth_rad]))
+
+    async def _step(self) -> None:
+        start_ns = self.clock.now_ns()
+        while True:
+            self.compass.rate_hz = COMPASS_HZ * self.clock.speed  # the start-up sp=8 resets it
+            self.positioning.rate_hz = POSITIONING_HZ * self.clock.speed
+            now = (self.clock.now_ns() - start_ns) / 1e9
+            steps = 0
+            while self.t + PLANT_DT <= now and steps < 50:
+                self.plant.step(self.state, self.force())
+                self.t += PLANT_DT
+                steps += 1
+            self.track.append((self.t, *map(float, self.state.eta[0])))
+            await self.clock.sleep(PLANT_DT * 2)
+
+
+def sitl_config(world: SitlWorld, scenario_path: Path, out: Path, *,
+                control_rate_hz: float = 10.0, extra: str = "") -> Path:
+    """Write the daemon's configuration for ``world`` into its work directory."""
+    a, b = world.baseline.positions
+    text = f"""# Written by usv sitl: the daemon's devices are the SITL twins.
+vessel = "{vessel_ref(scenario_path)}"
+mission = "{Path(scenario_path).resolve()}"
+
+[control]
+rate_hz = {control_rate_hz}
+
+[compass]
+port = "{world.workdir / 'compass'}"
+heading_sigma_deg = 1.0
+
+[positioning]
+port = "{world.workdir / 'positioning'}"
+pilots = [[{a[0]}, {a[1]}], [{b[0]}, {b[1]}]]
+water_side = "left"
+
+[rc]
+port = "{world.workdir / 'rc'}"
+protocol = "sbus"
+
+[actuators]
+backend = "sysfs"
+sysfs_root = "{world.workdir / 'pwm'}"
+
+[learning]
+prior_std = {{ b3 = 0.01 }}
+
+[paths]
+state_dir = "{out / 'state'}"
+log_dir = "{out / 'log'}"
+{extra}"""
+    path = world.workdir / "usv.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+@dataclass
+class MissionSummary:
+    """What one SITL mission did, from the daemon's messages and the plant's truth."""
+
+    mission: int
+    plan: PlanMessage | None
+    result: MissionResult | None
+    model: ModelMessage | None
+    true_distance: float
+    track: list[tuple[float, float, float, float]] = field(default_factory=list)
+
+
+async def wait_for(condition, clock: ScaledClock, timeout_s: float, what: str) -> None:
+    """Poll ``condition`` until true; TimeoutError naming ``what`` after ``timeout_s`` of
+    simulated time."""
+    deadline = clock.now_ns() + timeout_s * 1e9
+    while not condition():
+        if clock.now_ns() > deadline:
+            raise TimeoutError(f"SITL: timed out after {timeout_s:g} s waiting for {what}")
+        await asyncio.sleep(0.01)
+
+
+async def arm(world: SitlWorld, bus: Bus) -> None:
+    """The RC stick gesture: switch at HOLD, throttle centred, azimuth full right."""
+    world.rc.set(switch=SwitchPosition.LOW, throttle=0.0, azimuth=1.0)
+    await wait_for(lambda: bus["mode"].latest is not None and bus["mode"].latest.value.armed,
+                   world.clock, 10.0, "arming")
+    world.rc.set(azimuth=0.0)
+
+
+async def fly(world: SitlWorld, bus: Bus, missions: int) -> list[MissionSummary]:
+    """Fly ``missions`` missions to the scenario's goal; a summary of each."""
+    clock = world.clock
+    await wait_for(lambda: bus["state"].latest is not None, clock, 30.0, "a state estimate")
+    await arm(world, bus)
+    summaries = []
+    for k in range(1, missions + 1):
+        if k > 1:
+            world.teleport(world.scenario.start)
+            start = world.scenario.start[:2]
+            await wait_for(lambda start=start: np.hypot(
+                *(np.array(bus["state"].latest.value.pose[:2]) - start)) < 0.3,
+                clock, 30.0, "the estimate back at the start")
+        results = bus["mission_result"].subscribe(4)
+        plans = bus["plan"].subscribe(4)
+        models = bus["model"].subscribe(4)
+        world.rc.set(switch=SwitchPosition.HIGH)
+        try:
+            result = (await asyncio.wait_for(results.get(), MISSION_TIMEOUT_S / clock.speed)).value
+        except TimeoutError:
+            raise TimeoutError(f"SITL: mission {k} did not end within {MISSION_TIMEOUT_S:g} s"
+                               ) from None
+        plan_item = plans.get_nowait()
+        plan = plan_item.value if plan_item else None
+        model = None
+        with contextlib.suppress(TimeoutError):
+            model = (await asyncio.wait_for(models.get(), timeout=30.0 / clock.speed)).value
+        world.rc.set(switch=SwitchPosition.LOW)
+        goal = np.array(world.scenario.goal)
+        true_distance = float(np.hypot(*(world.state.eta[0, :2] - goal)))
+        summaries.append(MissionSummary(k, plan, result, model, true_distance,
+                                        list(world.track)))
+        for sub in (results, plans, models):
+            sub.close()
+        await wait_for(lambda: bus["mode"].latest.value.mode.value != "AUTO", clock, 10.0,
+                       "HOLD after the mission")
+    return summaries
