@@ -16,13 +16,32 @@ truncated density confirms (tests/algorithms/test_collision.py).
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.linalg import solve_continuous_lyapunov
 from scipy.special import erf, log_ndtr, ndtr
 
-from algorithms.error_stats import ALONG, CROSS, covariance_propagator
+from algorithms.control import Controller, design_controller
+from algorithms.error_stats import (
+    ALONG,
+    CROSS,
+    HEADING,
+    LegPrediction,
+    ManeuverDynamics,
+    covariance_propagator,
+    maneuver_dynamics,
+    plan_controllers,
+    predict_leg,
+)
+from algorithms.maneuvers import Maneuver, Plan
+from algorithms.model import VesselModel
+from algorithms.obstacles import Footprint, ObstacleMap
 
 SQRT_2PI = np.sqrt(2.0 * np.pi)
+MIN_GATE_VARIANCE = 1e-12
+"""Gate variance (m^2) below which the error is treated as deterministic."""
 
 
 class CollisionError(ValueError):
@@ -140,8 +159,13 @@ def gate_update(
     h[:, ALONG], h[:, CROSS] = direction[:, 0], direction[:, 1]
     ybar = np.einsum("ni,ni->n", h, mean)
     Sh = np.einsum("nij,nj->ni", cov, h)
-    V = np.maximum(np.einsum("ni,ni->n", h, Sh), 1e-300)
+    V = np.einsum("ni,ni->n", h, Sh)
+    spread = V > MIN_GATE_VARIANCE
+    V = np.where(spread, V, 1.0)
     p_clear, y_d, V_d = truncated_moments(ybar, V, limit)
+    # A (nearly) deterministic error passes or hits with certainty and is not reshaped.
+    p_clear = np.where(spread, p_clear, (ybar < limit).astype(float))
+    y_d, V_d = np.where(spread, y_d, ybar), np.where(spread, V_d, V)
     gain = Sh / V[:, None]
     new_mean = mean + gain * (y_d - ybar)[:, None]
     shrink = (V_d - V)[:, None, None]
@@ -165,3 +189,114 @@ def optimal_sample_time(A0: np.ndarray, W: np.ndarray, index: int = CROSS) -> fl
     _, y_d, V_d = truncated_moments(0.0, Sy, d0)
     p_gates = float(ndtr((d0 - y_d) / np.sqrt(V_d)))
     return -np.log(p_gates) / C
+
+
+def forward_sample_time(model: VesselModel, U: float) -> float:
+    """dt_obs of (3.142) for the forward trim b at speed U under the vessel's LQR."""
+    dyn = maneuver_dynamics(model, design_controller(model, np.array([U, 0.0, 0.0]), True),
+                            model.W_nu)
+    return optimal_sample_time(dyn.A0, dyn.W)
+
+
+def gate_times(start: float, duration: float, dt_obs: float) -> np.ndarray:
+    """Leg-local times of the plan-time gates j dt_obs in [start, start + duration)."""
+    first = math.ceil(start / dt_obs - 1e-9)
+    times = np.arange(first, math.ceil((start + duration) / dt_obs - 1e-9)) * dt_obs - start
+    return times[(times >= -1e-9) & (times < duration - 1e-9)].clip(min=0.0)
+
+
+@dataclass
+class ObstacleGates:
+    """The gates of Algorithm 7 on one maneuver, as a ``predict_leg`` hook (steps 5-13).
+
+    At each gate time the hull is placed at the predicted mean pose; for every obstacle
+    within reach, the distance and direction from the hull to its nearest point define the
+    gate y = n . [x_e0, y_e0] < ybar + d in the reference frame, and ``gate_update`` cuts
+    the distribution. ``log_clear`` accumulates log prod (1 - P_hit,j,k) of (3.144).
+    """
+
+    maneuver: Maneuver
+    obstacles: ObstacleMap
+    footprint: Footprint
+    times: np.ndarray
+    log_clear: float = 0.0
+
+    def __call__(self, tau: float, mean: np.ndarray, cov: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        if not self.obstacles.polygons or not np.any(np.abs(self.times - tau) < 1e-9):
+            return mean, cov
+        ref = self.maneuver.reference(tau)
+        c, s = math.cos(ref[2]), math.sin(ref[2])
+        ex, ey = mean[ALONG], mean[CROSS]
+        pose = ref + np.array([c * ex - s * ey, s * ex + c * ey, mean[HEADING]])
+        dist, direction = self.obstacles.hull_clearance(pose, self.footprint)
+        reach = REACH_SD * math.sqrt(max(np.linalg.eigvalsh(cov[ALONG:CROSS + 1,
+                                                                ALONG:CROSS + 1]).max(), 0.0))
+        near = np.flatnonzero(dist[0] <= reach)
+        if near.size == 0:
+            return mean, cov
+        # Directions into the reference frame, limits on the error along each of them.
+        u = direction[0, near]
+        local = np.stack([c * u[:, 0] + s * u[:, 1], -s * u[:, 0] + c * u[:, 1]], axis=-1)
+        limit = local @ mean[ALONG:CROSS + 1] + dist[0, near]
+        m, S = mean[None], cov[None]
+        for k in range(len(near)):
+            p, m, S = gate_update(m, S, local[k:k + 1], limit[k:k + 1])
+            self.log_clear += float(np.log(max(p[0], 1e-300)))
+        return m[0], S[0]
+
+
+REACH_SD = 8.0
+"""Obstacles farther than this many position sd from the mean hull are not gated."""
+
+
+def leg_with_gates(
+    m: Maneuver,
+    dyn: ManeuverDynamics,
+    prev_nu: np.ndarray,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    *,
+    start_time: float,
+    dt_obs: float,
+    obstacles: ObstacleMap,
+    footprint: Footprint,
+    f_global: np.ndarray,
+    max_step: float = 0.5,
+) -> tuple[LegPrediction, float]:
+    """One maneuver of Algorithm 7: the leg's prediction and log P(no hit on this leg)."""
+    times = gate_times(start_time, m.duration, dt_obs)
+    taus = np.unique(np.concatenate([[0.0], times]))
+    gates = ObstacleGates(m, obstacles, footprint, times)
+    leg = predict_leg(m, dyn, prev_nu, mean, cov, taus, f_global=f_global, max_step=max_step,
+                      gate=gates)
+    return leg, gates.log_clear
+
+
+def plan_collision_probability(
+    plan: Plan,
+    model: VesselModel,
+    obstacles: ObstacleMap,
+    footprint: Footprint,
+    *,
+    dt_obs: float | None = None,
+    controllers: tuple[Controller, ...] | None = None,
+) -> float:
+    """Phit of (3.144) for a whole plan (Algorithm 7), leg by leg as the planner does it.
+
+    dt_obs defaults to (3.142) for the vessel's forward trim b at the plan's speed.
+    """
+    controllers = plan_controllers(model, plan) if controllers is None else controllers
+    f_global = np.array([model.param("fU"), model.param("fV")])
+    dyns: dict[int, ManeuverDynamics] = {}
+    for ctrl in controllers:
+        dyns.setdefault(id(ctrl), maneuver_dynamics(model, ctrl, model.W_nu))
+    if dt_obs is None:
+        dt_obs = forward_sample_time(model, max(abs(m.nu_r[0]) for m in plan.maneuvers))
+    mean, cov, prev_nu, log_clear = np.zeros(6), np.zeros((6, 6)), plan.start_nu, 0.0
+    for m, start, ctrl in zip(plan.maneuvers, plan.starts, controllers, strict=True):
+        leg, lc = leg_with_gates(m, dyns[id(ctrl)], prev_nu, mean, cov, start_time=start,
+                                 dt_obs=dt_obs, obstacles=obstacles, footprint=footprint,
+                                 f_global=f_global)
+        mean, cov, prev_nu, log_clear = leg.end_mean, leg.end_cov, m.nu_r, log_clear + lc
+    return float(-np.expm1(log_clear))

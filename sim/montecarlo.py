@@ -10,6 +10,7 @@ run that ends a maneuver early or late is compared at the same place in the plan
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,6 +34,13 @@ class MonteCarloResult:
     timeouts: int
     unfinished: int
     wall_time_s: float
+    first_contact: np.ndarray | None = None
+
+    def collision_rate(self) -> float:
+        """Fraction of runs whose hull touched an obstacle (needs a ``contact`` hook)."""
+        if self.first_contact is None:
+            raise ValueError("this Monte Carlo ran without a contact test")
+        return float(np.mean(np.isfinite(self.first_contact)))
 
     @property
     def runs(self) -> int:
@@ -59,11 +67,15 @@ def run_plan(
     dt: float = 0.02,
     control_dt: float = 0.1,
     keep_trajectories: int = 30,
+    contact: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> MonteCarloResult:
     """Run ``plan`` ``runs`` times on the plant ``truth``; sample e0 at (maneuver, tau) points.
 
     ``dt`` is the integration step and ``control_dt`` the control period (zero-order hold);
     choose sample times that are multiples of dt so every run is sampled exactly there.
+    ``contact`` (poses (n, 3) -> bool (n,), e.g. ``sim.collisions.hull_contact``) is tested
+    every control period on the runs still executing; the time of each run's first contact
+    is in ``first_contact`` (inf for none). Runs continue after contact, as in (3.148).
     """
     start = time.perf_counter()
     sample_k, sample_tau = (np.asarray(x) for x in samples)
@@ -109,10 +121,16 @@ def run_plan(
                 pose[sel, next_j[sel]] = state.eta[sel]
             next_j[due] += 1
 
+    first_contact = None if contact is None else np.full(runs, np.inf)
     record()
     while not ex.done.all() and step * dt < t_max:
         active = ~ex.done
         if step % ticks_per_control == 0:
+            if first_contact is not None:
+                test = np.flatnonzero(active & ~np.isfinite(first_contact))
+                if test.size:
+                    hit = test[contact(state.eta[test])]
+                    first_contact[hit] = step * dt
             tau_cmd = np.where(active[:, None], ex.command(state.nu, state.eta), 0.0)
             lim = truth.limits.thrust_max
             saturated += int(np.sum(np.hypot(tau_cmd[active, 0], tau_cmd[active, 1]) > lim))
@@ -134,4 +152,5 @@ def run_plan(
         timeouts=ex.timeouts,
         unfinished=int((~ex.done).sum()),
         wall_time_s=time.perf_counter() - start,
+        first_contact=first_contact,
     )

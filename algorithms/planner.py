@@ -1,0 +1,358 @@
+"""The robust motion planner: expanding A* over the maneuver automaton (Algorithm 8, 3.8).
+
+A node is a plan: its maneuvers, the reference pose at its end, and the predicted error
+distribution there (mean, covariance) with the log-probability of having cleared every
+obstacle gate so far. Children add one trim held for the trim duration, or, for every
+waypoint, the alignment trim and the straight leg to it (3.4.2). A child whose nominal hull
+touches an obstacle is discarded; otherwise only its new legs are predicted (Algorithm 5
+with the gates of Algorithm 7, ``algorithms.collision.leg_with_gates``), and its cost is the
+expected time to success g = T / (1 - Phit) (3.148) with T discounted by cw on waypoint legs
+(3.146). f = g + h with the visibility-graph heuristic of 3.8.2. The time-only mode uses
+g = T and skips the prediction.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from shapely.geometry import Polygon
+
+from algorithms.collision import forward_sample_time, leg_with_gates, plan_collision_probability
+from algorithms.control import design_controller
+from algorithms.error_stats import (
+    HEADING,
+    ErrorPrediction,
+    ManeuverDynamics,
+    maneuver_dynamics,
+    predict,
+)
+from algorithms.heuristic import Heuristic, corner_waypoints
+from algorithms.maneuvers import (
+    TRIM_GRID,
+    Maneuver,
+    Plan,
+    PlanError,
+    PlanItem,
+    build_plan,
+    trim_library,
+)
+from algorithms.model import VesselModel
+from algorithms.obstacles import Footprint, ObstacleMap
+from algorithms.scenario import Scenario
+
+NO_PLAN_REASONS = frozenset({"start_in_obstacle", "goal_in_obstacle", "unreachable",
+                             "budget_exhausted"})
+MAX_MEAN_HEADING = 0.5
+"""Predicted mean heading error (rad) beyond which a branch is outside the model's domain."""
+CHECK_STEP_S = 0.25
+CELL_HEADING = math.radians(15.0)
+"""Spacing of the hull poses tested against the obstacles along a nominal maneuver."""
+
+
+class NoPlanError(PlanError):
+    """The planner found no plan; ``reason`` is one of NO_PLAN_REASONS."""
+
+    def __init__(self, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+    def __reduce__(self) -> tuple:
+        return (NoPlanError, (self.reason, str(self)))
+
+
+@dataclass(frozen=True)
+class PlanningProblem:
+    """Start, goal, obstacles and vessel, with the planner's options (3.1, 3.8)."""
+
+    vessel: VesselModel
+    start: np.ndarray
+    start_letter: str
+    goal: tuple[float, float]
+    goal_tolerance: float
+    obstacles: tuple[Polygon, ...]
+    U: float
+    R: float
+    trim_duration: float
+    footprint: Footprint = field(default_factory=Footprint)
+    waypoint_offset: float | None = None
+    cw: float = 1.0
+    max_iterations: int = 400
+    max_step: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.start_letter not in TRIM_GRID:
+            raise PlanError(f"start speed '{self.start_letter}' is not a trim letter a-i")
+        if not 0.0 < self.cw <= 1.0:
+            raise PlanError(f"waypoint discount cw must be in (0, 1], got {self.cw}")
+        if self.max_iterations < 1:
+            raise PlanError(f"max_iterations must be at least 1, got {self.max_iterations}")
+
+    @property
+    def offset(self) -> float:
+        """Waypoint offset from the corners: 1.5 hull widths unless given (3.8)."""
+        return 1.5 * self.footprint.width if self.waypoint_offset is None else (
+            self.waypoint_offset)
+
+    @classmethod
+    def from_scenario(
+        cls, scenario: Scenario, start: np.ndarray | None = None, start_letter: str = "e",
+        **options: object,
+    ) -> PlanningProblem:
+        """The planning problem of a scenario, optionally from another start."""
+        return cls(
+            vessel=scenario.vessel,
+            start=np.asarray(scenario.start if start is None else start, dtype=float),
+            start_letter=start_letter,
+            goal=scenario.goal,
+            goal_tolerance=scenario.goal_tolerance,
+            obstacles=scenario.obstacles,
+            U=scenario.U,
+            R=scenario.R,
+            trim_duration=scenario.trim_duration,
+            **options,
+        )
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """The chosen plan with its duration, predicted Phit, cost and error prediction.
+
+    ``tree`` holds the nominal path (n, 2) of every child inserted in the queue;
+    ``waypoints`` the waypoint library.
+    """
+
+    plan: Plan
+    duration: float
+    p_hit: float
+    cost: float
+    prediction: ErrorPrediction
+    iterations: int
+    wall_time_s: float
+    tree: tuple[np.ndarray, ...]
+    waypoints: np.ndarray
+    time_only: bool
+
+
+@dataclass
+class _Node:
+    parent: int
+    added: tuple[Maneuver, ...]
+    pose: np.ndarray
+    nu: np.ndarray
+    mean: np.ndarray
+    cov: np.ndarray
+    T: float
+    T_cost: float
+    log_clear: float
+
+    def cost(self, time_only: bool) -> float:
+        if time_only:
+            return self.T_cost
+        p_clear = math.exp(self.log_clear)
+        return self.T_cost / p_clear if p_clear > 0 else math.inf
+
+
+@dataclass
+class _Search:
+    """What one plan() call precomputes: trims, per-trim dynamics, gates, heuristic."""
+
+    problem: PlanningProblem
+    time_only: bool
+    trims: dict = field(init=False)
+    dyn: dict[tuple[str, bool], ManeuverDynamics] = field(init=False)
+    obstacles: ObstacleMap = field(init=False)
+    heuristic: Heuristic = field(init=False)
+    dt_obs: float = field(init=False)
+    f_global: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        p = self.problem
+        self.trims = trim_library(p.vessel, p.U, p.R)
+        self.dyn = {}
+        for letter, trim in [*self.trims.items(), ("w", self.trims["b"])]:
+            feedback = letter in "abcw"
+            ctrl = design_controller(p.vessel, trim.nu, feedback)
+            self.dyn[letter] = maneuver_dynamics(p.vessel, ctrl, p.vessel.W_nu)
+        self.obstacles = ObstacleMap(tuple(p.obstacles))
+        waypoints = corner_waypoints(self.obstacles, p.offset, p.footprint.width)
+        self.heuristic = Heuristic(self.obstacles, 0.5 * p.footprint.width, waypoints, p.goal,
+                                   p.goal_tolerance, p.U, p.cw)
+        self.dt_obs = forward_sample_time(p.vessel, p.U)
+        self.f_global = np.array([p.vessel.param("fU"), p.vessel.param("fV")])
+
+    @property
+    def targets(self) -> np.ndarray:
+        """The waypoint library W with the goal (Algorithm 8, step 4)."""
+        return np.concatenate([self.heuristic.waypoints, [self.problem.goal]])
+
+    def candidates(self, node: _Node) -> list[tuple[Maneuver, ...]]:
+        """Trim children and waypoint children (alignment trim + leg) of a node."""
+        p = self.problem
+        out: list[tuple[Maneuver, ...]] = []
+        at_rest = not np.any(node.nu)
+        for letter, trim in self.trims.items():
+            if letter == "e" and at_rest:
+                continue  # holding still at rest changes nothing but the clock
+            out.append((Maneuver(letter, trim.nu, trim.tau, p.trim_duration, node.pose),))
+        for wp in self.targets:
+            if np.hypot(*(wp - node.pose[:2])) < 1e-6:
+                continue
+            try:
+                built = build_plan([PlanItem("w", waypoint=(wp[0], wp[1]))], node.pose,
+                                   self.trims, trim_duration=p.trim_duration)
+            except PlanError:
+                continue  # inside the turning circle, or behind after the turn
+            out.append(built.maneuvers)
+        return out
+
+    def nominal_paths(self, children: list[tuple[Maneuver, ...]]
+                      ) -> tuple[list[np.ndarray], np.ndarray]:
+        """Reference poses along each child and whether its hull stays clear throughout."""
+        paths = []
+        for ms in children:
+            poses = [m.reference(np.linspace(0.0, m.duration,
+                                             max(2, math.ceil(m.duration / CHECK_STEP_S) + 1)))
+                     for m in ms]
+            paths.append(np.concatenate(poses))
+        sizes = np.cumsum([0] + [len(x) for x in paths])
+        hits = self.obstacles.hull_hits(np.concatenate(paths), self.problem.footprint)
+        clear = np.array([not hits[a:b].any() for a, b in itertools.pairwise(sizes)])
+        return paths, clear
+
+    def child(self, parent_id: int, parent: _Node, ms: tuple[Maneuver, ...]) -> _Node | None:
+        """The node after adding maneuvers ms: only the new legs are evaluated. None when the
+        predicted mean error leaves the small-error domain the prediction rests on."""
+        p = self.problem
+        mean, cov, nu, T = parent.mean, parent.cov, parent.nu, parent.T
+        T_cost, log_clear = parent.T_cost, parent.log_clear
+        for m in ms:
+            if not self.time_only:
+                try:
+                    with np.errstate(all="ignore"):
+                        leg, lc = leg_with_gates(
+                            m, self.dyn[m.letter], nu, mean, cov, start_time=T,
+                            dt_obs=self.dt_obs, obstacles=self.obstacles,
+                            footprint=p.footprint, f_global=self.f_global, max_step=p.max_step)
+                except (ValueError, np.linalg.LinAlgError):
+                    return None
+                mean, cov, log_clear = leg.end_mean, leg.end_cov, log_clear + lc
+                if not (np.all(np.isfinite(cov)) and abs(mean[HEADING]) < MAX_MEAN_HEADING):
+                    return None
+            nu, T = m.nu_r, T + m.duration
+            T_cost += (p.cw if m.letter == "w" else 1.0) * m.duration
+        return _Node(parent_id, ms, ms[-1].end, nu, mean, cov, T, T_cost, log_clear)
+
+
+def _check_endpoints(search: _Search) -> None:
+    p = search.problem
+    if search.obstacles.hull_hits(p.start, p.footprint)[0]:
+        raise NoPlanError("start_in_obstacle", f"no plan: the hull at the start pose "
+                          f"({p.start[0]:g}, {p.start[1]:g}) touches an obstacle")
+    dist, _ = search.obstacles.nearest(np.array(p.goal))
+    if dist.size and dist.min() < 0.5 * p.footprint.width:
+        raise NoPlanError("goal_in_obstacle", f"no plan: the goal ({p.goal[0]:g}, "
+                          f"{p.goal[1]:g}) is within half a hull width of an obstacle")
+
+
+def _cell(node: _Node, problem: PlanningProblem) -> tuple:
+    """The search cell of a node's end: position on a grid of one hull width, heading in
+    15 degree sectors, and the reference velocity. Of the nodes inserted into one cell only
+    a cheaper one is kept (dominance pruning, not in Algorithm 8: without it the trims'
+    many orderings to nearly the same place flood the queue)."""
+    w = problem.footprint.width
+    sector = round(node.pose[2] / CELL_HEADING) % round(2 * math.pi / CELL_HEADING)
+    return (round(node.pose[0] / w), round(node.pose[1] / w), sector,
+            *np.round(node.nu, 6))
+
+
+def _plan_of(nodes: list[_Node], i: int, problem: PlanningProblem, trims: dict) -> Plan:
+    maneuvers: list[Maneuver] = []
+    while i > 0:
+        maneuvers[:0] = nodes[i].added
+        i = nodes[i].parent
+    return Plan(np.asarray(problem.start, float), problem.start_letter,
+                trims[problem.start_letter].nu, tuple(maneuvers))
+
+
+def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
+    """Algorithm 8: the least-cost plan from the start to within tolerance of the goal.
+
+    Raises NoPlanError (reason start_in_obstacle, goal_in_obstacle, unreachable or
+    budget_exhausted) when there is none.
+    """
+    t0 = time.perf_counter()
+    search = _Search(problem, time_only)
+    _check_endpoints(search)
+    h0 = float(search.heuristic(problem.start[:2])[0])
+    if not math.isfinite(h0):
+        raise NoPlanError("unreachable", "no plan: no obstacle-free route joins the start "
+                          "and the goal for a hull of this width")
+    start_nu = search.trims[problem.start_letter].nu
+    nodes = [_Node(-1, (), np.asarray(problem.start, float), start_nu, np.zeros(6),
+                   np.zeros((6, 6)), 0.0, 0.0, 0.0)]
+    queue = [(h0, 0, 0)]
+    tree: list[np.ndarray] = []
+    goal = np.asarray(problem.goal)
+    best: dict[tuple, float] = {}
+    iterations = 0
+    while queue:
+        _, _, i = heapq.heappop(queue)
+        node = nodes[i]
+        if i > 0 and np.hypot(*(node.pose[:2] - goal)) <= problem.goal_tolerance:
+            return _result(search, nodes, i, iterations, tree, t0)
+        if iterations >= problem.max_iterations:
+            raise NoPlanError("budget_exhausted", f"no plan: search budget of "
+                              f"{problem.max_iterations} iterations exhausted")
+        iterations += 1
+        children = search.candidates(node)
+        paths, clear = search.nominal_paths(children)
+        kept = [(ms, path) for ms, path, ok in zip(children, paths, clear, strict=True) if ok]
+        if not kept:
+            continue
+        new = [(search.child(i, node, ms), path) for ms, path in kept]
+        kept = [(n, path) for n, path in new if n is not None]
+        if not kept:
+            continue
+        h = search.heuristic(np.array([n.pose[:2] for n, _ in kept]))
+        for hn, (n, path) in zip(h, kept, strict=True):
+            g = n.cost(time_only)
+            key = _cell(n, problem)
+            if not math.isfinite(g + hn) or best.get(key, math.inf) <= g:
+                continue
+            best[key] = g
+            f = g + hn
+            nodes.append(n)
+            tree.append(path[:, :2])
+            heapq.heappush(queue, (f, len(nodes) - 1, len(nodes) - 1))
+    raise NoPlanError("unreachable", "no plan: every branch of the search collides "
+                      "before reaching the goal")
+
+
+def _result(search: _Search, nodes: list[_Node], i: int, iterations: int,
+            tree: list[np.ndarray], t0: float) -> PlanResult:
+    p = search.problem
+    chosen = _plan_of(nodes, i, p, search.trims)
+    node = nodes[i]
+    if search.time_only:
+        p_hit = plan_collision_probability(chosen, p.vessel, search.obstacles, p.footprint,
+                                           dt_obs=search.dt_obs)
+    else:
+        p_hit = float(-math.expm1(node.log_clear))
+    prediction = predict(chosen, p.vessel)
+    return PlanResult(
+        plan=chosen,
+        duration=chosen.duration,
+        p_hit=p_hit,
+        cost=node.cost(search.time_only),
+        prediction=prediction,
+        iterations=iterations,
+        wall_time_s=time.perf_counter() - t0,
+        tree=tuple(tree),
+        waypoints=search.heuristic.waypoints,
+        time_only=search.time_only,
+    )

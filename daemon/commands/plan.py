@@ -1,0 +1,51 @@
+"""`usv plan`: the robust A* planner (Algorithm 8) on a scenario."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from algorithms.plan_io import format_plan, plan_to_json
+from algorithms.planner import PlanningProblem, plan
+from algorithms.scenario import load_scenario
+from daemon.commands._shared import write_json
+from daemon.commands.predict import prediction_json
+from daemon.errors import UserError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the `plan` subcommand."""
+    p = sub.add_parser("plan", help="find the least-cost plan to the scenario's goal")
+    p.add_argument("scenario", help="scenario TOML file (see scenarios/)")
+    p.add_argument("--time-only", action="store_true",
+                   help="minimise the duration alone, ignoring the collision probability")
+    p.add_argument("--max-iterations", type=int, default=400, help="search budget")
+    p.add_argument("--png", type=Path, help="write the map, search tree and plan to this PNG")
+    p.add_argument("--json", type=Path,
+                   help="write the plan (accepted by usv predict/mc --plan) to this JSON")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Plan, print a summary, write the PNG and JSON asked for."""
+    if args.max_iterations < 1:
+        raise UserError(f"--max-iterations must be at least 1, got {args.max_iterations}")
+    scenario = load_scenario(args.scenario)
+    problem = PlanningProblem.from_scenario(scenario, max_iterations=args.max_iterations)
+    result = plan(problem, time_only=args.time_only)
+    print(f"plan {format_plan(result.plan)}: {result.duration:.1f} s, "
+          f"predicted Phit {result.p_hit:.2%}, cost {result.cost:.1f} s")
+    print(f"{result.iterations} iterations in {result.wall_time_s:.2f} s "
+          f"({1e3 * result.wall_time_s / max(result.iterations, 1):.1f} ms per iteration)")
+    if args.json:
+        write_json(args.json, plan_to_json(
+            result.plan, scenario=scenario.name, p_hit=result.p_hit, cost=result.cost,
+            time_only=args.time_only, iterations=result.iterations,
+            prediction=prediction_json(result.prediction)))
+        print(f"wrote {args.json}")
+    if args.png:
+        from daemon.plan_plots import plot_plan_result
+
+        plot_plan_result(args.png, scenario, result)
+        print(f"wrote {args.png}")
+    return 0

@@ -1,0 +1,92 @@
+"""Algorithm 6 (particle absorption), the gate update and the optimal gate spacing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+from scipy.stats import multivariate_normal, norm
+
+from algorithms.collision import (
+    CollisionError,
+    absorption_rate,
+    gate_times,
+    gate_update,
+    optimal_sample_time,
+    survival_probability,
+    truncated_moments,
+)
+from algorithms.error_stats import ALONG, CROSS
+
+# System 2 of 3.7.1: x = [v, r, y, psi].
+A2 = np.array([[1.04, 1.20, 0.50, 0.85], [-4.18, -4.01, -1.56, -2.66],
+               [1, 0, 0, 0.25], [0, 1, 0, 0]])
+W2 = np.diag([0.001, 0.001, 0.0, 0.0])
+C2 = np.array([0.0, 0.0, 1.0, 0.0])
+
+
+@pytest.mark.parametrize(("mean", "V", "d"), [(0.0, 1.0, 0.5), (0.3, 0.04, 0.2),
+                                             (-1.0, 2.0, 3.0)])
+def test_truncated_moments_against_numerical_integration(mean, V, d):
+    pdf = norm(mean, np.sqrt(V)).pdf
+    mass = quad(pdf, -np.inf, d)[0]
+    m1 = quad(lambda y: y * pdf(y), -np.inf, d)[0] / mass
+    m2 = quad(lambda y: (y - m1) ** 2 * pdf(y), -np.inf, d)[0] / mass
+    p, y_d, V_d = truncated_moments(np.array(mean), np.array(V), np.array(d))
+    assert (p, y_d, V_d) == pytest.approx((mass, m1, m2), rel=1e-7)
+
+
+def test_gate_update_matches_the_moments_of_the_truncated_joint_normal():
+    rng = np.random.default_rng(3)
+    L = rng.normal(size=(6, 6)) * 0.1
+    cov = L @ L.T + 0.01 * np.eye(6)
+    mean = rng.normal(size=6) * 0.05
+    u = np.array([0.6, 0.8])
+    limit = u @ mean[ALONG:CROSS + 1] + 0.1
+    p, new_mean, new_cov = gate_update(mean[None], cov[None], u[None], np.array([limit]))
+    # Numerical integration: importance-free exact sampling of the joint normal, cut at
+    # the gate. 400k samples give moments to about 0.2% of their spread.
+    x = multivariate_normal(mean, cov).rvs(400_000, random_state=rng)
+    keep = x[:, ALONG] * u[0] + x[:, CROSS] * u[1] < limit
+    assert p[0] == pytest.approx(keep.mean(), abs=3e-3)
+    sd = np.sqrt(np.diag(cov))
+    assert np.abs(new_mean[0] - x[keep].mean(axis=0)) / sd == pytest.approx(0, abs=6e-3)
+    emp = np.cov(x[keep].T)
+    assert np.abs(new_cov[0] - emp) / np.outer(sd, sd) == pytest.approx(0, abs=1e-2)
+
+
+def test_a_deterministic_error_passes_a_gate_unchanged():
+    p, m, S = gate_update(np.zeros((1, 6)), np.zeros((1, 6, 6)), np.array([[1.0, 0.0]]),
+                          np.array([0.2]))
+    assert p[0] == 1.0 and not m.any() and not S.any()
+
+
+def test_absorption_rate_vanishes_without_a_constraint_and_for_a_fast_receding_wall():
+    assert absorption_rate(0.01, 0.01, np.inf, 0.0) == 0.0
+    assert absorption_rate(0.01, 0.01, 0.1, 5.0) < 1e-6 * absorption_rate(0.01, 0.01, 0.1, 0.0)
+
+
+def test_the_wall_absorbs_n0_at_once_then_decays():
+    t = np.arange(0.0, 12.0, 0.01)
+    d = np.where(t >= 5.0, 0.1, np.inf)
+    pa = survival_probability(A2, W2, C2, t, d, np.zeros_like(t))
+    assert pa[t < 5.0] == pytest.approx(1.0)
+    assert pa[500] == pytest.approx(0.828, abs=1e-3)  # Figure 3-13: Pa(t0) = n0 = 0.828
+    assert np.all(np.diff(pa) <= 1e-15)
+
+
+def test_a_first_order_output_is_refused():
+    with pytest.raises(CollisionError, match="directly"):
+        survival_probability(np.array([[-1.0]]), np.array([[0.015]]), np.array([1.0]),
+                             np.linspace(0, 1, 5), np.full(5, 0.1), np.zeros(5))
+
+
+def test_optimal_gate_spacing_reproduces_the_wall_rate():
+    dt = optimal_sample_time(A2, W2, index=2)
+    assert 1.0 < dt < 4.0  # the thesis found 1.87 s for its (unstated) path-following case
+
+
+def test_gates_sit_on_the_plan_time_grid():
+    assert gate_times(0.0, 5.0, 2.0) == pytest.approx([0.0, 2.0, 4.0])
+    assert gate_times(5.0, 5.0, 2.0) == pytest.approx([1.0, 3.0])
+    assert gate_times(5.0, 0.5, 2.0).size == 0

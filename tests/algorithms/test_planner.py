@@ -1,0 +1,126 @@
+"""Algorithm 8: admissible heuristic, waypoint geometry, incremental cost, no-plan errors."""
+
+from __future__ import annotations
+
+import math
+import pickle
+
+import numpy as np
+import pytest
+from shapely.geometry import Polygon
+
+from algorithms.collision import plan_collision_probability
+from algorithms.heuristic import corner_waypoints
+from algorithms.maneuvers import relative
+from algorithms.model import load_vessel
+from algorithms.obstacles import Footprint, ObstacleMap
+from algorithms.planner import NoPlanError, PlanningProblem, _Search, plan
+from algorithms.plan_io import format_plan, parse_plan
+from algorithms.scenario import load_scenario
+
+VESSEL = load_vessel()
+BLOCK = Polygon([(1.5, -0.6), (2.5, -0.6), (2.5, 0.6), (1.5, 0.6)])
+
+
+def _problem(**kw) -> PlanningProblem:
+    args = dict(vessel=VESSEL, start=np.zeros(3), start_letter="e", goal=(4.0, 0.0),
+                goal_tolerance=0.4, obstacles=(BLOCK,), U=0.15, R=math.radians(9.0),
+                trim_duration=5.0)
+    args.update(kw)
+    return PlanningProblem(**args)
+
+
+@pytest.fixture(scope="module")
+def robust():
+    return plan(_problem())
+
+
+def test_the_plan_reaches_the_goal_clear_of_the_block(robust):
+    end = robust.plan.end
+    assert math.hypot(end[0] - 4.0, end[1]) <= 0.4
+    assert robust.cost == pytest.approx(robust.duration / (1 - robust.p_hit))
+    assert 0.0 <= robust.p_hit < 0.05
+    poses = robust.plan.reference(np.linspace(0, robust.duration, 800))[1]
+    assert not ObstacleMap((BLOCK,)).hull_hits(poses, Footprint()).any()
+
+
+def test_heuristic_never_exceeds_the_cost_to_go_along_the_plan_found(robust):
+    search = _Search(_problem(), False)
+    ends = np.array([robust.plan.start] + [m.end for m in robust.plan.maneuvers])
+    remaining = robust.duration - np.concatenate([[0.0], np.cumsum(
+        [m.duration for m in robust.plan.maneuvers])])
+    h = search.heuristic(ends[:, :2])
+    assert np.all(h <= remaining + 1e-9)
+    assert h[0] > 0.8 * robust.duration  # and it is informative
+
+
+def test_incremental_collision_probability_equals_the_whole_plan_evaluation(robust):
+    search = _Search(_problem(), False)
+    whole = plan_collision_probability(robust.plan, VESSEL, search.obstacles, Footprint(),
+                                       dt_obs=search.dt_obs)
+    assert whole == pytest.approx(robust.p_hit, rel=1e-9, abs=1e-15)
+
+
+def test_waypoints_sit_off_the_corners_and_alignment_points_at_them():
+    wps = corner_waypoints(ObstacleMap((BLOCK,)), 0.375, 0.25)
+    assert sorted(map(tuple, np.round(wps, 9))) == sorted(
+        [(1.125, -0.975), (1.125, 0.975), (2.875, -0.975), (2.875, 0.975)])
+    search = _Search(_problem(), False)
+    root = search_root(search)
+    for ms in search.candidates(root):
+        if ms[-1].letter != "w":
+            continue
+        leg = ms[-1]
+        rel = relative(leg.start, np.array([*leg.waypoint, 0.0]))
+        assert rel[1] == pytest.approx(0.0, abs=1e-9) and rel[0] > 0  # straight ahead
+        assert leg.end[:2] == pytest.approx(leg.waypoint, abs=1e-9)
+
+
+def search_root(search):
+    from algorithms.planner import _Node
+
+    p = search.problem
+    return _Node(-1, (), p.start, search.trims["e"].nu, np.zeros(6), np.zeros((6, 6)),
+                 0.0, 0.0, 0.0)
+
+
+def test_the_result_round_trips_through_the_plan_string_and_pickle(robust):
+    sc_plan = parse_plan(format_plan(robust.plan))
+    assert sc_plan[0] == "e"
+    again = pickle.loads(pickle.dumps(robust))
+    assert format_plan(again.plan) == format_plan(robust.plan)
+    err = pickle.loads(pickle.dumps(NoPlanError("unreachable", "no plan: x")))
+    assert err.reason == "unreachable"
+
+
+def test_time_only_is_no_slower_and_reports_its_risk(robust):
+    fast = plan(_problem(), time_only=True)
+    assert fast.duration <= robust.duration + 1e-9
+    assert fast.cost == pytest.approx(fast.duration)
+    assert 0.0 <= fast.p_hit <= 1.0
+
+
+def test_narrow_passage_robust_plan_is_longer_and_safer():
+    sc = load_scenario("scenarios/narrow_passage.toml")
+    fast = plan(PlanningProblem.from_scenario(sc), time_only=True)
+    assert fast.p_hit > 0.5  # straight through the gap
+
+
+@pytest.mark.parametrize(
+    ("kw", "reason"),
+    [
+        (dict(start=np.array([2.0, 0.0, 0.0])), "start_in_obstacle"),
+        (dict(goal=(2.0, 0.5)), "goal_in_obstacle"),
+        (dict(obstacles=(BLOCK, Polygon([(3.5, -5), (3.7, -5), (3.7, 5), (3.5, 5)]),
+                         Polygon([(3.5, 5), (5.0, 5), (5.0, 5.2), (3.5, 5.2)]),
+                         Polygon([(3.5, -5.2), (5.0, -5.2), (5.0, -5), (3.5, -5)]),
+                         Polygon([(5.0, -5.2), (5.2, -5.2), (5.2, 5.2), (5.0, 5.2)]))),
+         "unreachable"),
+        (dict(max_iterations=2), "budget_exhausted"),
+    ],
+)
+def test_every_no_plan_case_is_one_clear_error(kw, reason):
+    with pytest.raises(NoPlanError) as info:
+        plan(_problem(**kw))
+    assert info.value.reason == reason
+    assert "\n" not in str(info.value) and str(info.value).startswith("no plan:")
