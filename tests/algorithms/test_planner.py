@@ -14,8 +14,8 @@ from algorithms.heuristic import corner_waypoints
 from algorithms.maneuvers import relative
 from algorithms.model import load_vessel
 from algorithms.obstacles import Footprint, ObstacleMap
-from algorithms.planner import NoPlanError, PlanningProblem, _Search, plan
 from algorithms.plan_io import format_plan, parse_plan
+from algorithms.planner import NoPlanError, PlanningProblem, _Search, plan
 from algorithms.scenario import load_scenario
 
 VESSEL = load_vessel()

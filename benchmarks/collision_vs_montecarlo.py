@@ -1,0 +1,104 @@
+"""Collision predictions against Monte Carlo (issue 3).
+
+1. Algorithm 6 on System 2 of 3.7.1 (Euler-Maruyama, 0.01 s steps): a constant wall and a
+   sinusoidal constraint from t0 = 5 s; predicted and measured survival, worst gap.
+2. Algorithm 7 on every planning scenario's robust and time-only plans against the
+   nonlinear plant, hull contact tested every control period: predicted Phit, measured rate
+   with its 95% Clopper-Pearson interval, and their ratio.
+
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/collision_vs_montecarlo.py [RUNS]
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from algorithms.collision import survival_probability
+from algorithms.error_stats import plan_controllers, predict
+from algorithms.obstacles import ObstacleMap
+from algorithms.plan_io import format_plan
+from algorithms.planner import PlanningProblem, plan
+from algorithms.scenario import load_scenario
+from sim.collisions import clopper_pearson, hull_contact
+from sim.montecarlo import run_plan
+
+A2 = np.array([[1.04, 1.20, 0.50, 0.85], [-4.18, -4.01, -1.56, -2.66],
+               [1, 0, 0, 0.25], [0, 1, 0, 0]])
+W2 = np.diag([0.001, 0.001, 0.0, 0.0])
+SCENARIOS = ["wall_backout", "islands_current", "narrow_passage", "channel_turn"]
+
+
+def system2(d, t, runs, seed):
+    rng = np.random.default_rng(seed)
+    dt = t[1] - t[0]
+    x = np.zeros((runs, 4))
+    alive = np.ones(runs, dtype=bool)
+    out = [1.0]
+    scale = np.sqrt(np.diag(W2) * dt)
+    for k in range(1, len(t)):
+        x = x + dt * x @ A2.T + rng.standard_normal((runs, 4)) * scale
+        alive &= x[:, 2] < d[k]
+        out.append(alive.mean())
+    return np.array(out)
+
+
+def part1(runs: int) -> None:
+    print(f"Algorithm 6 vs {runs}-run Monte Carlo of System 2 (constraint from t0 = 5 s)")
+    t = np.arange(0.0, 40.0 + 1e-9, 0.01)
+    on = t >= 5.0
+    w = 2 * np.pi / 10.0
+    cases = {
+        "wall d0=0.10, to 25 s": (np.where(on, 0.1, np.inf), np.zeros_like(t), 25.0),
+        "wall d0=0.20, to 25 s": (np.where(on, 0.2, np.inf), np.zeros_like(t), 25.0),
+        "sinusoid 0.2+0.08 sin(2pi(t-5)/10), to 40 s": (
+            np.where(on, 0.2 + 0.08 * np.sin(w * (t - 5)), np.inf),
+            np.where(on, 0.08 * w * np.cos(w * (t - 5)), 0.0), 40.0),
+    }
+    for name, (d, d_dot, t_end) in cases.items():
+        sel = t <= t_end + 1e-9
+        pa = survival_probability(A2, W2, np.array([0, 0, 1.0, 0]), t[sel], d[sel], d_dot[sel])
+        mc = system2(d[sel], t[sel], runs, seed=7)
+        gap = pa - mc
+        marks = "  ".join(f"t={x:g}: {pa[int(x / 0.01)]:.3f}/{mc[int(x / 0.01)]:.3f}"
+                          for x in (5, 10, 15, 20, 25, 30, 35, 40) if x <= t_end)
+        print(f"  {name}: worst |pred - MC| {100 * np.abs(gap).max():.2f} points at "
+              f"t = {t[sel][np.argmax(np.abs(gap))]:.1f} s (MC se <= "
+              f"{50 / np.sqrt(runs):.2f} points)\n    pred/MC {marks}")
+
+
+def part2(runs: int) -> None:
+    print(f"\nAlgorithm 7 vs {runs}-run Monte Carlo of the nonlinear plant (hull contact)")
+    for name in SCENARIOS:
+        sc = load_scenario(f"scenarios/{name}.toml")
+        problem = PlanningProblem.from_scenario(sc)
+        obstacles = ObstacleMap(sc.obstacles)
+        rates = {}
+        for time_only in (False, True):
+            res = plan(problem, time_only=time_only)
+            p = res.plan
+            pred = predict(p, sc.vessel)
+            mc = run_plan(p, plan_controllers(sc.vessel, p), sc.vessel, runs=runs,
+                          samples=(pred.maneuver, pred.tau), seed=11,
+                          contact=hull_contact(obstacles, problem.footprint))
+            hits = int(np.isfinite(mc.first_contact).sum())
+            lo, hi = clopper_pearson(hits, runs)
+            rate = hits / runs
+            rates[time_only] = (rate, res.duration)
+            ratio = res.p_hit / rate if rate > 0 else float("nan")
+            verdict = ("within 1.5x" if 1 / 1.5 <= ratio <= 1.5 else "OUTSIDE 1.5x") if (
+                rate > 0.01) else "measured <= 1%"
+            print(f"  {name:16s} {'time-only' if time_only else 'robust':9s} "
+                  f"{format_plan(p)}\n    T {res.duration:5.1f} s  predicted {res.p_hit:6.2%}  "
+                  f"measured {rate:6.2%} [{lo:.2%}, {hi:.2%}]  ratio {ratio:5.2f}  {verdict}")
+        (r_rate, r_T), (t_rate, t_T) = rates[False], rates[True]
+        print(f"    robust vs time-only: {r_T / t_T - 1:+.1%} duration, collision rate "
+              f"{r_rate:.2%} vs {t_rate:.2%}"
+              + (f" ({t_rate / r_rate:.1f}x lower)" if r_rate > 0 else ""))
+
+
+if __name__ == "__main__":
+    n = int(sys.argv[1]) if len(sys.argv) > 1 else 2000
+    part1(10 * n)
+    part2(n)
