@@ -11,7 +11,8 @@ COMMAND_LONG / COMMAND_INT with COMMAND_ACK:
 * MAV_CMD_DO_SET_MODE (param1 base mode with CUSTOM_MODE_ENABLED, param2 custom mode)
   -> SetMode
 * MAV_CMD_MISSION_START -> StartMission;  MAV_CMD_USER_1 (31010) "re-plan" -> Replan.
-  Both answer MAV_RESULT_IN_PROGRESS each second while the planner works.
+  Both answer MAV_RESULT_IN_PROGRESS (after 0.1 s, then each second) while the planner
+  works, then ACCEPTED or DENIED.
 
 Commands go to the daemon through ``daemon.vehicle_commands.CommandChannel``; the link
 changes nothing itself. Nothing blocks the event loop: the socket or serial port is
@@ -73,6 +74,8 @@ MAV_CMD_REPLAN = mavlink.MAV_CMD_USER_1
 UNSIGNED_ALLOWED = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT,
                               mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 MIN_INTERVAL_US = 10_000
+FIRST_PROGRESS_S = 0.1
+PROGRESS_PERIOD_S = 1.0
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -350,9 +353,12 @@ class MavlinkLink:
         long_running = isinstance(request, LONG_RUNNING)
         timeout = self.config.plan_timeout_s if long_running else self.config.command_timeout_s
         answer = asyncio.ensure_future(self.commands.submit(request, timeout))
+        wait_s = FIRST_PROGRESS_S
         while long_running and not answer.done():
-            self._ack(msg, command, mavlink.MAV_RESULT_IN_PROGRESS, 255)
-            await asyncio.wait({answer}, timeout=1.0)
+            await asyncio.wait({answer}, timeout=wait_s)
+            if not answer.done():
+                self._ack(msg, command, mavlink.MAV_RESULT_IN_PROGRESS, 255)
+            wait_s = PROGRESS_PERIOD_S
         reply = await answer
         if reply.accepted:
             self.counters.commands_accepted += 1

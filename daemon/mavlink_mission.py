@@ -81,14 +81,14 @@ def _item(msg: Any, origin: Origin | None) -> Item:
     """Normalise MISSION_ITEM_INT / MISSION_ITEM into local NED metres, or UploadRefusedError."""
     is_int = msg.get_type() == "MISSION_ITEM_INT"
     if msg.frame in LOCAL_FRAMES:
-        scale = 1e-4 if is_int else 1.0
-        x, y = msg.x * scale, msg.y * scale
+        scale = 1e4 if is_int else 1.0
+        x, y = msg.x / scale, msg.y / scale
     elif msg.frame in GLOBAL_FRAMES:
         if origin is None:
             raise UploadRefusedError(mavlink.MAV_MISSION_UNSUPPORTED_FRAME,
                           "global frame needs an origin; use MAV_FRAME_LOCAL_NED")
-        scale = 1e-7 if is_int else 1.0
-        x, y = origin.to_local(msg.x * scale, msg.y * scale)
+        scale = 1e7 if is_int else 1.0
+        x, y = origin.to_local(msg.x / scale, msg.y / scale)
     else:
         raise UploadRefusedError(mavlink.MAV_MISSION_UNSUPPORTED_FRAME,
                       f"frame {msg.frame} unsupported; use MAV_FRAME_LOCAL_NED")
