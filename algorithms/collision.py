@@ -145,18 +145,17 @@ def truncated_moments(
 
 
 def gate_update(
-    mean: np.ndarray, cov: np.ndarray, direction: np.ndarray, limit: np.ndarray
+    mean: np.ndarray, cov: np.ndarray, h: np.ndarray, limit: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One gate of Algorithm 7 (steps 8-12) on a batch of error distributions.
 
-    mean (n, 6) and cov (n, 6, 6) are reference-local errors e0; ``direction`` (n, 2) is the
-    unit vector toward the obstacle in the reference frame [along, cross] (J_d of (3.143));
-    the run hits when y = direction . [x_e0, y_e0] >= ``limit`` (n,). Returns the probability
-    of clearing the gate and the mean and covariance of the normal that matches the
-    surviving distribution's moments (3.139).
+    mean (n, 6) and cov (n, 6, 6) are reference-local errors e0; the run hits when the
+    output y = h . e0 >= ``limit`` (n,). With h the unit vector toward the obstacle in the
+    reference frame's [along, cross] entries this is the rotation J_d of (3.143); a heading
+    entry adds the hull point's swing with the heading error. Returns the probability of
+    clearing the gate and the mean and covariance of the normal that matches the surviving
+    distribution's moments (3.139).
     """
-    h = np.zeros(mean.shape)
-    h[:, ALONG], h[:, CROSS] = direction[:, 0], direction[:, 1]
     ybar = np.einsum("ni,ni->n", h, mean)
     Sh = np.einsum("nij,nj->ni", cov, h)
     V = np.einsum("ni,ni->n", h, Sh)
@@ -229,19 +228,23 @@ class ObstacleGates:
         c, s = math.cos(ref[2]), math.sin(ref[2])
         ex, ey = mean[ALONG], mean[CROSS]
         pose = ref + np.array([c * ex - s * ey, s * ex + c * ey, mean[HEADING]])
-        dist, direction = self.obstacles.hull_clearance(pose, self.footprint)
+        dist, direction, point = self.obstacles.hull_clearance(pose, self.footprint)
         reach = REACH_SD * math.sqrt(max(np.linalg.eigvalsh(cov[ALONG:CROSS + 1,
                                                                 ALONG:CROSS + 1]).max(), 0.0))
         near = np.flatnonzero(dist[0] <= reach)
         if near.size == 0:
             return mean, cov
-        # Directions into the reference frame, limits on the error along each of them.
-        u = direction[0, near]
-        local = np.stack([c * u[:, 0] + s * u[:, 1], -s * u[:, 0] + c * u[:, 1]], axis=-1)
-        limit = local @ mean[ALONG:CROSS + 1] + dist[0, near]
+        # The nearest hull point moves with the position error (rotated into the reference
+        # frame) and swings with the heading error about the centre: y = h . e0.
+        u, arm = direction[0, near], point[0, near] - pose[:2]
+        h = np.zeros((len(near), 6))
+        h[:, ALONG] = c * u[:, 0] + s * u[:, 1]
+        h[:, CROSS] = -s * u[:, 0] + c * u[:, 1]
+        h[:, HEADING] = u[:, 1] * arm[:, 0] - u[:, 0] * arm[:, 1]
+        limit = h @ mean + dist[0, near]
         m, S = mean[None], cov[None]
         for k in range(len(near)):
-            p, m, S = gate_update(m, S, local[k:k + 1], limit[k:k + 1])
+            p, m, S = gate_update(m, S, h[k:k + 1], limit[k:k + 1])
             self.log_clear += float(np.log(max(p[0], 1e-300)))
         return m[0], S[0]
 

@@ -74,10 +74,11 @@ class ObstacleMap:
 
     def hull_clearance(
         self, poses: np.ndarray, footprint: Footprint
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Distance (n, k) from the hull at each pose to each obstacle and the unit direction
-        (n, k, 2) from the hull's nearest point toward the obstacle's."""
-        return self._nearest(footprint.hulls(np.atleast_2d(poses)))
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Distance (n, k) from the hull at each pose to each obstacle, the unit direction
+        (n, k, 2) from the hull's nearest point toward the obstacle's, and that hull point
+        (n, k, 2)."""
+        return self._nearest(footprint.hulls(np.atleast_2d(poses)), with_points=True)
 
     def hull_hits(self, poses: np.ndarray, footprint: Footprint) -> np.ndarray:
         """Whether the hull at each pose (n, 3) touches any obstacle."""
@@ -86,14 +87,16 @@ class ObstacleMap:
             return np.zeros(len(poses), dtype=bool)
         return shapely.intersects(footprint.hulls(poses), self.union)
 
-    def _nearest(self, geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _nearest(self, geoms: np.ndarray, with_points: bool = False) -> tuple:
         n, k = len(geoms), len(self.polygons)
         dist = np.empty((n, k))
         direction = np.zeros((n, k, 2))
+        points = np.empty((n, k, 2))
         for j, poly in enumerate(self.polygons):
             line = shapely.get_coordinates(shapely.shortest_line(geoms, poly)).reshape(n, 2, 2)
             delta = line[:, 1] - line[:, 0]
             dist[:, j] = np.hypot(delta[:, 0], delta[:, 1])
             ok = dist[:, j] > 0.0
             direction[ok, j] = delta[ok] / dist[ok, j, None]
-        return dist, direction
+            points[:, j] = line[:, 0]
+        return (dist, direction, points) if with_points else (dist, direction)

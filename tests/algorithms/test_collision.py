@@ -42,12 +42,14 @@ def test_gate_update_matches_the_moments_of_the_truncated_joint_normal():
     cov = L @ L.T + 0.01 * np.eye(6)
     mean = rng.normal(size=6) * 0.05
     u = np.array([0.6, 0.8])
-    limit = u @ mean[ALONG:CROSS + 1] + 0.1
-    p, new_mean, new_cov = gate_update(mean[None], cov[None], u[None], np.array([limit]))
+    h = np.zeros(6)
+    h[ALONG], h[CROSS], h[5] = u[0], u[1], 0.3
+    limit = h @ mean + 0.1
+    p, new_mean, new_cov = gate_update(mean[None], cov[None], h[None], np.array([limit]))
     # Numerical integration: importance-free exact sampling of the joint normal, cut at
     # the gate. 400k samples give moments to about 0.2% of their spread.
     x = multivariate_normal(mean, cov).rvs(400_000, random_state=rng)
-    keep = x[:, ALONG] * u[0] + x[:, CROSS] * u[1] < limit
+    keep = x @ h < limit
     assert p[0] == pytest.approx(keep.mean(), abs=3e-3)
     sd = np.sqrt(np.diag(cov))
     assert np.abs(new_mean[0] - x[keep].mean(axis=0)) / sd == pytest.approx(0, abs=6e-3)
@@ -56,8 +58,9 @@ def test_gate_update_matches_the_moments_of_the_truncated_joint_normal():
 
 
 def test_a_deterministic_error_passes_a_gate_unchanged():
-    p, m, S = gate_update(np.zeros((1, 6)), np.zeros((1, 6, 6)), np.array([[1.0, 0.0]]),
-                          np.array([0.2]))
+    h = np.zeros((1, 6))
+    h[0, CROSS] = 1.0
+    p, m, S = gate_update(np.zeros((1, 6)), np.zeros((1, 6, 6)), h, np.array([0.2]))
     assert p[0] == 1.0 and not m.any() and not S.any()
 
 
