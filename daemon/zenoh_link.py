@@ -3,7 +3,7 @@
 * Published as they appear on the bus: ``state`` (every estimate, i.e. the control rate),
   ``mode``, ``health``, ``events``, ``plan``, ``progress``, ``model``, ``mission``.
 * Queryables: ``status`` (VehicleStatus), ``params`` (ParameterTable), ``model``, ``plan``
-  (the latest message; an empty reply set before the first one).
+  (the latest message; an error reply "no plan yet" before the first one).
 * Commands as queries with a payload on ``cmd/mission`` (Mission), ``cmd/mode``
   (ModeRequest), ``cmd/arm`` (ArmRequest), ``cmd/replan`` (no payload), ``cmd/param``
   (ParameterRequest); the reply is a CommandReply saying accepted or why not.
@@ -11,8 +11,9 @@
 Payloads are ``daemon.schemas`` JSON. zenoh has no asyncio API: its callbacks run on zenoh
 threads and only hand the query to the event loop (``call_soon_threadsafe``), where it is
 answered; the session is closed on every exit path, because an open callback queryable
-hangs interpreter exit. Default network: peer mode, multicast scouting off, no
-endpoints; ``listen`` / ``connect`` endpoints (e.g. ``tcp/127.0.0.1:7447``) join a fleet.
+hangs interpreter exit. Default network: peer mode on loopback (listening on
+``tcp/127.0.0.1:7447``, where ``usv gcs`` connects by default), multicast scouting off;
+``listen`` / ``connect`` endpoints (a router's, or other peers') join a fleet.
 """
 
 from __future__ import annotations
@@ -70,7 +71,7 @@ class ZenohConfig:
 
     vehicle_id: str = "usv1"
     mode: str = "peer"
-    listen: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     connect: tuple[str, ...] = ()
     multicast_scouting: bool = False
     command_timeout_s: float = 2.0
@@ -163,7 +164,9 @@ class ZenohLink:
             return
         try:
             payload = self._snapshot(name)
-            if payload is not None:
+            if payload is None:
+                query.reply_err(f"no {name} yet".encode())
+            else:
                 query.reply(query.key_expr, payload)
             self.queries_answered += 1
         finally:

@@ -76,6 +76,8 @@ class Boat:
         self._set_mode(Mode.HOLD, False)
         self.bus.topic("model", ModelMessage).publish(ModelMessage(
             self.bus.clock.now_ns(), tuple(0.1 * k for k in range(10)), (0.01,) * 10, 2))
+        self.bus.topic("plan", PlanMessage).publish(PlanMessage(
+            self.bus.clock.now_ns(), "", "{}", 0.0, 0.0, 0.0))
         async with asyncio.TaskGroup() as tg:
             tg.create_task(self._drive())
             tg.create_task(self._serve())
