@@ -18,16 +18,18 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import tempfile
 import time
 import tomllib
+from collections.abc import AsyncIterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from algorithms.allocation import applied_force
-from algorithms.model import ActuatorLimits, VesselModel
-from algorithms.scenario import Scenario
+from algorithms.model import ActuatorLimits, VesselModel, load_vessel
+from algorithms.scenario import Scenario, load_scenario
 from daemon.bus import Bus
 from daemon.messages import MissionResult, ModelMessage, PlanMessage
 from drivers.actuators import ActuatorCalibration
@@ -190,6 +192,37 @@ log_dir = "{out / 'log'}"
     path = world.workdir / "usv.toml"
     path.write_text(text, encoding="utf-8")
     return path
+
+
+@contextlib.asynccontextmanager
+async def sitl_daemon(scenario_path: Path, out: Path, *, speed: float, rate: float = 10.0,
+                      seed: int = 0, extra: str = "") -> AsyncIterator[tuple[SitlWorld, Bus]]:
+    """The world and the daemon (in this process, on its bus) running; both stopped and the
+    ptys closed on exit. ``extra`` is appended to the daemon's config."""
+    from daemon.app import declare_topics, run_daemon  # the daemon runs on the SITL's bus
+    from daemon.config import load_config
+
+    scenario = load_scenario(scenario_path)
+    limits = load_vessel(vessel_ref(scenario_path)).limits
+    clock = ScaledClock(speed)
+    bus = Bus(clock)
+    declare_topics(bus)
+    with tempfile.TemporaryDirectory(prefix="usv-sitl-") as tmp:
+        world = SitlWorld(scenario, limits, Path(tmp), clock, seed=seed)
+        config = load_config(sitl_config(world, scenario_path, Path(out).resolve(),
+                                         control_rate_hz=rate, extra=extra))
+        stop = asyncio.Event()
+        world_task = asyncio.create_task(world.run())
+        daemon = asyncio.create_task(run_daemon(config, bus, stop))
+        try:
+            yield world, bus
+        finally:
+            stop.set()
+            await daemon
+            world_task.cancel()
+            await asyncio.gather(world_task, return_exceptions=True)
+            for device in (world.positioning.device, world.compass.device, world.rc.device):
+                device.unplug()
 
 
 @dataclass

@@ -14,18 +14,14 @@ import argparse
 import asyncio
 import logging
 import math
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from algorithms.model import PARAM_INDEX, PARAM_NAMES, ModelError, load_vessel
+from algorithms.model import PARAM_INDEX, PARAM_NAMES
 from algorithms.scenario import load_scenario
-from daemon.app import declare_topics, run_daemon
-from daemon.bus import Bus
-from daemon.config import load_config
 from daemon.errors import UserError
-from sim.sitl import MissionSummary, ScaledClock, SitlWorld, fly, sitl_config, vessel_ref
+from sim.sitl import MissionSummary, fly, sitl_daemon
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "eccbaw.toml"
 
@@ -48,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=main)
 
 
-def summary_lines(s: MissionSummary, free: list[str]) -> list[str]:
+def summary_lines(s: MissionSummary) -> list[str]:
     """The printed summary of one mission."""
     lines = [f"mission {s.mission}:"]
     if s.plan is not None:
@@ -61,6 +57,7 @@ def summary_lines(s: MissionSummary, free: list[str]) -> list[str]:
                      f"estimate {s.result.distance_to_goal:.2f} m / truth "
                      f"{s.true_distance:.2f} m from the goal")
     if s.model is not None:
+        free = [n for n in PARAM_NAMES if s.model.std[PARAM_INDEX[n]] > 0]
         learned = ", ".join(f"{n} = {s.model.beta[PARAM_INDEX[n]]:.4g} +- "
                             f"{s.model.std[PARAM_INDEX[n]]:.2g}" for n in free)
         alpha = ", ".join(f"{a:.3g}" for a in s.model.alpha)
@@ -105,31 +102,9 @@ def plot_mission(s: MissionSummary, scenario, path: Path) -> None:
 async def run_sitl(scenario_path: Path, missions: int, speed: float, rate: float, out: Path,
                    seed: int = 0) -> list[MissionSummary]:
     """Fly the missions; returns their summaries."""
-    scenario = load_scenario(scenario_path)
-    try:
-        limits = load_vessel(vessel_ref(scenario_path)).limits
-    except ModelError as exc:
-        raise UserError(str(exc)) from None
-    clock = ScaledClock(speed)
-    bus = Bus(clock)
-    declare_topics(bus)
-    with tempfile.TemporaryDirectory(prefix="usv-sitl-") as tmp:
-        world = SitlWorld(scenario, limits, Path(tmp), clock, seed=seed)
-        config = load_config(sitl_config(world, scenario_path, out.resolve(),
-                                         control_rate_hz=rate))
-        stop = asyncio.Event()
-        world_task = asyncio.create_task(world.run())
-        daemon = asyncio.create_task(run_daemon(config, bus, stop))
-        try:
-            return await fly(world, bus, missions)
-        finally:
-            stop.set()
-            await daemon
-            world_task.cancel()
-            await asyncio.gather(world_task, return_exceptions=True)
-            world.positioning.device.unplug()
-            world.compass.device.unplug()
-            world.rc.device.unplug()
+    async with sitl_daemon(scenario_path, out, speed=speed, rate=rate, seed=seed) as (world,
+                                                                                      bus):
+        return await fly(world, bus, missions)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -145,11 +120,9 @@ def main(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     summaries = asyncio.run(run_sitl(Path(args.scenario), args.missions, args.speed,
                                      args.rate, out, args.seed))
-    config_free = ["b3"]
-    free = [n for n in PARAM_NAMES if n in config_free]
     out.mkdir(parents=True, exist_ok=True)
     for s in summaries:
-        print("\n".join(summary_lines(s, free)))
+        print("\n".join(summary_lines(s)))
         png = out / f"mission{s.mission}.png"
         plot_mission(s, scenario, png)
         print(f"  plot       {png}")
