@@ -6,7 +6,8 @@
   (the latest message; an error reply "no plan yet" before the first one).
 * Commands as queries with a payload on ``cmd/mission`` (Mission), ``cmd/mode``
   (ModeRequest), ``cmd/arm`` (ArmRequest), ``cmd/replan`` (no payload), ``cmd/param``
-  (ParameterRequest); the reply is a CommandReply saying accepted or why not.
+  (ParameterRequest); the reply is a CommandReply saying accepted or why not. A command
+  key with a wildcard (``usv/*/cmd/arm``) is refused: a command names one vehicle.
 
 Payloads are ``daemon.schemas`` JSON. zenoh has no asyncio API: its callbacks run on zenoh
 threads and only hand the query to the event loop (``call_soon_threadsafe``), where it is
@@ -58,6 +59,7 @@ log = logging.getLogger(__name__)
 
 PUBLISHED: tuple[str, ...] = ("state", "mode", "health", "events", "plan", "progress",
                               "model", "mission")
+QUERYABLES: tuple[str, ...] = ("status", "params", "model", "plan", "cmd/**")
 LAST_EVENTS = 10
 
 
@@ -127,11 +129,10 @@ class ZenohLink:
             raise ZenohConfigError(f"zenoh session did not open: {exc}") from None
         subscriptions = []
         try:
-            def on_query(query: zenoh.Query) -> None:
-                loop.call_soon_threadsafe(self._answer, query)
-
-            for name in ("status", "params", "model", "plan", "cmd/**"):
-                session.declare_queryable(f"{self.prefix}/{name}", on_query)
+            for name in QUERYABLES:
+                session.declare_queryable(
+                    f"{self.prefix}/{name}",
+                    lambda query, n=name: loop.call_soon_threadsafe(self._answer, query, n))
             log.info("zenoh session for %s open", self.prefix)
             async with asyncio.TaskGroup() as tg:
                 for name in PUBLISHED:
@@ -154,11 +155,16 @@ class ZenohLink:
             publisher.put(encode(value))
             self.published += 1
 
-    def _answer(self, query: zenoh.Query) -> None:
+    def _answer(self, query: zenoh.Query, name: str) -> None:
         """Answer a query on the loop thread (commands finish in a task)."""
-        name = str(query.key_expr)[len(self.prefix) + 1:]
-        if name.startswith("cmd/"):
-            task = asyncio.get_running_loop().create_task(self._command(query, name[4:]))
+        if name == "cmd/**":
+            key = str(query.key_expr)
+            command = key.removeprefix(f"{self.prefix}/cmd/")
+            if command == key or any(c in command for c in "*$/"):
+                query.reply_err(b"a command must name one vehicle and one command")
+                query.drop()
+                return
+            task = asyncio.get_running_loop().create_task(self._command(query, command))
             self._tasks.add(task)
             task.add_done_callback(self._tasks.discard)
             return
@@ -167,7 +173,7 @@ class ZenohLink:
             if payload is None:
                 query.reply_err(f"no {name} yet".encode())
             else:
-                query.reply(query.key_expr, payload)
+                query.reply(f"{self.prefix}/{name}", payload)
             self.queries_answered += 1
         finally:
             query.drop()
@@ -207,8 +213,8 @@ class ZenohLink:
         try:
             payload = b"" if query.payload is None else query.payload.to_bytes()
             reply = await self._execute(command, payload)
-            query.reply(query.key_expr, encode(CommandReply(command, reply.accepted,
-                                                            reply.reason)))
+            query.reply(f"{self.prefix}/cmd/{command}",
+                        encode(CommandReply(command, reply.accepted, reply.reason)))
             self.queries_answered += 1
         finally:
             query.drop()

@@ -182,8 +182,8 @@ async def _main(args: argparse.Namespace) -> None:
             bus.bind_loop(loop)
             commands = CommandChannel()
             tasks.append(tg.create_task(Boat(bus, commands, args.rate).run()))
-            config = ZenohConfig(vid, listen=listen if k == 0 else (),
-                                 connect=connect + (listen if k > 0 else ()))
+            own = listen if k == 0 else ("tcp/127.0.0.1:0",)  # each peer reachable
+            config = ZenohConfig(vid, listen=own, connect=connect + (listen if k > 0 else ()))
             tasks.append(tg.create_task(ZenohLink(bus, config, commands,
                                                   ParameterStore(None)).run()))
             if args.mcap:
