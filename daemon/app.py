@@ -155,9 +155,10 @@ async def run_daemon(config: DaemonConfig, bus: Bus | None = None,
     learner = LearnerService(bus, config.vessel, config.prior_std, config.state_dir)
     if config.mission is not None:
         bus["mission"].publish(scenario_mission(config.mission))
-    bus["events"].publish(Event(bus.clock.now_ns(), Severity.INFO, "daemon",
-                                f"started: model after {learner.stored.missions} missions, "
-                                f"logging to {config.log_dir}"))
+    started = (f"started: model after {learner.stored.missions} missions, logging to "
+               f"{config.log_dir}")
+    log.info("[daemon] %s", started)  # before the event logger subscribes
+    bus["events"].publish(Event(bus.clock.now_ns(), Severity.INFO, "daemon", started))
 
     def neutral() -> None:
         bus["actuator"].publish(ActuatorCommand(bus.clock.now_ns(), 0.0, 0.0))

@@ -68,6 +68,7 @@ class Execution:
         self.every = every
         self.rows: list[tuple[float, float, float, float, float, float]] = []
         self.elapsed = 0.0
+        self.closest = math.inf  # to the goal, over the last maneuver
 
     def learning_data(self) -> LearningData:
         """The current maneuver's samples as learning data; cleared for the next."""
@@ -239,6 +240,10 @@ class ControlLoop:
         ex.rows.append((now / 1e9, *map(float, est.pose), *applied))
         switched = ex.executor.advance(dt, eta)
         ex.elapsed += dt
+        mission = self.bus["mission"].latest
+        if mission is not None and index == len(ex.plan.maneuvers) - 1:
+            goal = np.array(mission.value.goal)
+            ex.closest = min(ex.closest, float(np.hypot(*(est.pose[:2] - goal))))
         m = ex.plan.maneuvers[index]
         if switched[0]:
             self.bus["maneuver_data"].publish(
@@ -263,7 +268,7 @@ class ControlLoop:
         distance, reached = math.nan, False
         if mission is not None and est is not None:
             goal = np.array(mission.value.goal)
-            distance = float(np.hypot(*(est.pose[:2] - goal)))
+            distance = min(float(np.hypot(*(est.pose[:2] - goal))), ex.closest)
             reached = distance <= mission.value.goal_tolerance
         if reason != "plan complete" and ex.rows:
             index = int(ex.executor.k[0])
@@ -272,7 +277,7 @@ class ControlLoop:
         outcome = "reached the goal" if reached else "did not reach the goal"
         self.bus["mission_result"].publish(MissionResult(
             now, ex.request_id, reached, distance, ex.elapsed, ex.executor.timeouts, reason))
-        text = (f"mission {reason}: {outcome} ({distance:.2f} m from it) after "
+        text = (f"mission {reason}: {outcome} (closest {distance:.2f} m) after "
                 f"{ex.elapsed:.1f} s")
         if reason == "plan complete":
             self.modes.mission_complete(text)

@@ -16,6 +16,9 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import multiprocessing
+import os
+import threading
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -70,6 +73,18 @@ def learn_maneuver(learner: Learner, data: LearningData, plan: Plan,
     return update, plan_controllers(model, plan)
 
 
+def exit_with_parent() -> None:
+    """Worker initializer: end this process when the daemon dies (even by kill -9)."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
+
+
 def finish_mission(learner: Learner) -> Posterior:
     """The posterior adjustment (runs in the worker)."""
     return end_mission(learner)
@@ -111,7 +126,8 @@ class LearnerService:
         data = self.bus["maneuver_data"].subscribe(64)
         results = self.bus["mission_result"].subscribe(8)
         ctx = multiprocessing.get_context("spawn")
-        with concurrent.futures.ProcessPoolExecutor(1, mp_context=ctx) as pool:
+        with concurrent.futures.ProcessPoolExecutor(
+                1, mp_context=ctx, initializer=exit_with_parent) as pool:
             loop = asyncio.get_running_loop()
             await loop.run_in_executor(pool, np.zeros, 1)  # start the worker before a mission
             while True:
