@@ -6,8 +6,8 @@ disarms) and one for each stretch between missions, named
 the bus topic names; schemas are ``daemon.schemas``' JSON schemas (encoding
 ``jsonschema``, messages ``json``). ``log_time`` is wall-clock ns derived from the bus
 clock, ``publish_time`` the bus time itself. Each file starts with the latest value of
-every topic so it stands alone, and carries ``usv`` metadata (vehicle, kind, index) and,
-when closed, ``usv.end`` (why it ended).
+every topic (logged at the file's start, published when it was) so it stands alone, and
+carries ``usv`` metadata (vehicle, kind, index) and, when closed, ``usv.end`` (why).
 
 The open chunk is closed and handed to the OS every ``flush_period_s`` (0.5 s), so a kill
 -9 loses at most that; such a file has no footer and is read with
@@ -110,9 +110,10 @@ class Recorder:
         self._segment = _Segment(path, self.config.vehicle_id, kind, self._index,
                                  self.config.chunk_size)
         self.files.append(path)
+        opened_ns = self._wall0_ns + (self.bus.clock.now_ns() - self._mono0_ns)
         for topic in self.bus:
             if topic.name in TOPICS and topic.latest is not None:
-                self._segment.write(topic.name, topic.latest, self._log_time(topic.latest))
+                self._segment.write(topic.name, topic.latest, opened_ns)
         log.info("recording %s", path)
 
     def _close(self, reason: str) -> None:
