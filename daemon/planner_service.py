@@ -212,12 +212,20 @@ class PlanWorker:
         self.conn.close()
 
 
+PLANNING_TOLERANCE_SHARE = 0.5
+"""Share of the mission's goal tolerance the plan's nominal end may use. The A* goal test
+(Algorithm 8: end within epsilon) makes the cheapest plans end at the edge of the goal
+region, so the vessel would arrive outside it about half the time; planning to half the
+tolerance leaves the other half for the path-following error."""
+
+
 def mission_scenario(base: Scenario, mission: Mission, model: VesselModel) -> Scenario:
     """The planning problem: the base scenario's speeds with the mission's goal and
-    obstacles, and the model in force."""
+    obstacles, the model in force, and PLANNING_TOLERANCE_SHARE of the goal tolerance."""
     obstacles = tuple(Polygon(o.vertices) for o in mission.obstacles)
     return replace(base, vessel=model, goal=tuple(mission.goal),
-                   goal_tolerance=mission.goal_tolerance, obstacles=obstacles)
+                   goal_tolerance=PLANNING_TOLERANCE_SHARE * mission.goal_tolerance,
+                   obstacles=obstacles)
 
 
 class PlannerService:
