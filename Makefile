@@ -16,8 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/usv predict scenarios/eccbaw.toml --plan eccbaw --png out/eccbaw-predict.png
-	$(BIN)/usv mc scenarios/eccbaw.toml --plan eccbaw --runs 2000 --png out/eccbaw-mc.png
+	$(BIN)/usv sitl scenarios/eccbaw.toml --missions 2 --out out/sitl
 
 test: $(STAMP)
 	$(BIN)/ruff check .
