@@ -198,20 +198,32 @@ def forward_sample_time(model: VesselModel, U: float) -> float:
 
 
 def gate_times(start: float, duration: float, dt_obs: float) -> np.ndarray:
-    """Leg-local times of the plan-time gates j dt_obs in [start, start + duration)."""
+    """Leg-local gate times: the leg's start and the plan-time grid j dt_obs in
+    [start, start + duration).
+
+    The spacing (3.142) balances the gates against the diffusion of a continuous
+    distribution between them. At a maneuver's start the distribution jumps instead (the
+    velocity step of (3.75) and the termination criterion's map), and the mass it moves
+    beyond an obstacle is absorbed at once, as Algorithm 6 does where a constraint
+    appears (3.7.5). Without that gate a fixed-phase grid samples the risk after a
+    transition wherever the grid happens to fall: 0.64 of the measured collision rate on
+    wall_backout's robust plan, 1.00 with it (benchmarks/collision_vs_montecarlo.py).
+    """
     first = math.ceil(start / dt_obs - 1e-9)
     times = np.arange(first, math.ceil((start + duration) / dt_obs - 1e-9)) * dt_obs - start
-    return times[(times >= -1e-9) & (times < duration - 1e-9)].clip(min=0.0)
+    times = times[(times >= -1e-9) & (times < duration - 1e-9)].clip(min=0.0)
+    return np.unique(np.concatenate([[0.0], times]))
 
 
 @dataclass
 class ObstacleGates:
     """The gates of Algorithm 7 on one maneuver, as a ``predict_leg`` hook (steps 5-13).
 
-    At each gate time the hull is placed at the predicted mean pose; for every obstacle
-    within reach, the distance and direction from the hull to its nearest point define the
-    gate y = n . [x_e0, y_e0] < ybar + d in the reference frame, and ``gate_update`` cuts
-    the distribution. ``log_clear`` accumulates log prod (1 - P_hit,j,k) of (3.144).
+    At each gate time the hull is placed at the predicted mean pose. Each obstacle within
+    reach is gated once for every hull point that may come nearest to it
+    (``hull_constraints``); ``gate_update`` cuts the distribution at each in turn, as
+    Algorithm 7 does obstacle by obstacle. ``log_clear`` accumulates log prod
+    (1 - P_hit,j,k) of (3.144).
     """
 
     maneuver: Maneuver
@@ -224,29 +236,66 @@ class ObstacleGates:
                  ) -> tuple[np.ndarray, np.ndarray]:
         if not self.obstacles.polygons or not np.any(np.abs(self.times - tau) < 1e-9):
             return mean, cov
-        ref = self.maneuver.reference(tau)
-        c, s = math.cos(ref[2]), math.sin(ref[2])
-        ex, ey = mean[ALONG], mean[CROSS]
-        pose = ref + np.array([c * ex - s * ey, s * ex + c * ey, mean[HEADING]])
-        dist, direction, point = self.obstacles.hull_clearance(pose, self.footprint)
-        reach = REACH_SD * math.sqrt(max(np.linalg.eigvalsh(cov[ALONG:CROSS + 1,
-                                                                ALONG:CROSS + 1]).max(), 0.0))
-        near = np.flatnonzero(dist[0] <= reach)
-        if near.size == 0:
-            return mean, cov
-        # The nearest hull point moves with the position error (rotated into the reference
-        # frame) and swings with the heading error about the centre: y = h . e0.
-        u, arm = direction[0, near], point[0, near] - pose[:2]
-        h = np.zeros((len(near), 6))
-        h[:, ALONG] = c * u[:, 0] + s * u[:, 1]
-        h[:, CROSS] = -s * u[:, 0] + c * u[:, 1]
-        h[:, HEADING] = u[:, 1] * arm[:, 0] - u[:, 0] * arm[:, 1]
-        limit = h @ mean + dist[0, near]
+        h, limit = hull_constraints(self.maneuver.reference(tau), mean, cov, self.obstacles,
+                                    self.footprint)
         m, S = mean[None], cov[None]
-        for k in range(len(near)):
+        for k in range(len(limit)):
             p, m, S = gate_update(m, S, h[k:k + 1], limit[k:k + 1])
             self.log_clear += float(np.log(max(p[0], 1e-300)))
         return m[0], S[0]
+
+
+def hull_constraints(
+    ref: np.ndarray, mean: np.ndarray, cov: np.ndarray, obstacles: ObstacleMap,
+    footprint: Footprint,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The gate outputs h (n, 6) and limits (n,) at one gate: the hull hits when h . e0 >=
+    limit for any row (3.143, step 8).
+
+    With the hull at the mean pose, a hull point p at distance d from an obstacle, along
+    the unit vector u toward the obstacle's nearest point, moves toward it by
+    u . (R(psi_r) [x_e0, y_e0]) + psi_e0 (u x (p - centre)) to first order: the rotation
+    J_d of (3.143) plus the point's swing with the heading error. The nearest point of the
+    hull at the mean pose is not the only one that can touch: a heading error of the other
+    sign swings the other end of the hull toward the same wall. So each obstacle within
+    reach is gated for its nearest hull point and for every hull corner, leaving out a
+    constraint whose output is almost the same as (correlation above
+    IMPLIED_CORRELATION) a nearer one's, which it would only count twice.
+    """
+    c, s = math.cos(ref[2]), math.sin(ref[2])
+    ex, ey = mean[ALONG], mean[CROSS]
+    pose = ref + np.array([c * ex - s * ey, s * ex + c * ey, mean[HEADING]])
+    dist, direction, point = obstacles.hull_clearance(pose, footprint)
+    reach = REACH_SD * math.sqrt(max(np.linalg.eigvalsh(cov[ALONG:CROSS + 1,
+                                                            ALONG:CROSS + 1]).max(), 0.0))
+    near = np.flatnonzero(dist[0] <= reach)
+    if near.size == 0:
+        return np.zeros((0, 6)), np.zeros(0)
+    corners = footprint.corners(pose)[0]
+    c_dist, c_dir = obstacles.nearest(corners)
+    d = np.concatenate([dist[0, near], c_dist[:, near].T.ravel()])
+    u = np.concatenate([direction[0, near], np.transpose(c_dir[:, near], (1, 0, 2)
+                                                         ).reshape(-1, 2)])
+    arm = np.concatenate([point[0, near], np.repeat(corners[None], len(near), 0
+                                                    ).reshape(-1, 2)]) - pose[:2]
+    h = np.zeros((len(d), 6))
+    h[:, ALONG] = c * u[:, 0] + s * u[:, 1]
+    h[:, CROSS] = -s * u[:, 0] + c * u[:, 1]
+    h[:, HEADING] = u[:, 1] * arm[:, 0] - u[:, 0] * arm[:, 1]
+    V = np.einsum("ni,ij,nj->n", h, cov, h)
+    keep: list[int] = []
+    for i in np.argsort(d, kind="stable"):
+        if d[i] > reach:
+            break
+        if any(h[i] @ cov @ h[j] > IMPLIED_CORRELATION * math.sqrt(V[i] * V[j])
+               for j in keep):
+            continue
+        keep.append(int(i))
+    return h[keep], h[keep] @ mean + d[keep]
+
+
+IMPLIED_CORRELATION = 0.99
+"""Correlation of two gate outputs above which the farther constraint is left out."""
 
 
 REACH_SD = 8.0

@@ -6,17 +6,20 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 from scipy.stats import multivariate_normal, norm
+from shapely.geometry import Polygon
 
 from algorithms.collision import (
     CollisionError,
     absorption_rate,
     gate_times,
     gate_update,
+    hull_constraints,
     optimal_sample_time,
     survival_probability,
     truncated_moments,
 )
 from algorithms.error_stats import ALONG, CROSS
+from algorithms.obstacles import Footprint, ObstacleMap
 
 # System 2 of 3.7.1: x = [v, r, y, psi].
 A2 = np.array([[1.04, 1.20, 0.50, 0.85], [-4.18, -4.01, -1.56, -2.66],
@@ -89,7 +92,22 @@ def test_optimal_gate_spacing_reproduces_the_wall_rate():
     assert 1.0 < dt < 4.0  # the thesis found 1.87 s for its (unstated) path-following case
 
 
-def test_gates_sit_on_the_plan_time_grid():
+def test_gates_sit_at_each_leg_start_and_on_the_plan_time_grid():
     assert gate_times(0.0, 5.0, 2.0) == pytest.approx([0.0, 2.0, 4.0])
-    assert gate_times(5.0, 5.0, 2.0) == pytest.approx([1.0, 3.0])
-    assert gate_times(5.0, 0.5, 2.0).size == 0
+    assert gate_times(5.0, 5.0, 2.0) == pytest.approx([0.0, 1.0, 3.0])
+    assert gate_times(5.0, 0.5, 2.0) == pytest.approx([0.0])
+
+
+def test_a_wall_alongside_is_gated_at_both_ends_of_the_hull():
+    # Hull at the origin heading +X, a wall 0.2 m off its port side: a heading error
+    # swings the bow toward it one way and the stern the other, so both are constraints.
+    wall = ObstacleMap((Polygon([(-3, 0.325), (3, 0.325), (3, 0.6), (-3, 0.6)]),))
+    cov = np.diag([1e-4, 1e-4, 1e-4, 1e-3, 4e-3, 0.02])
+    h, limit = hull_constraints(np.zeros(3), np.zeros(6), cov, wall, Footprint())
+    assert len(h) == 2
+    assert h[:, CROSS] == pytest.approx([1.0, 1.0])
+    assert sorted(h[:, 5]) == pytest.approx([-0.625, 0.625])
+    assert limit == pytest.approx([0.2, 0.2])
+    # Far beyond reach of the error, nothing is gated.
+    h, _ = hull_constraints(np.zeros(3), np.zeros(6), cov * 1e-4, wall, Footprint())
+    assert len(h) == 0
