@@ -210,19 +210,24 @@ class _Search:
             out.append(built.maneuvers)
         return out
 
-    def nominal_paths(self, children: list[tuple[Maneuver, ...]]
-                      ) -> tuple[list[np.ndarray], np.ndarray]:
-        """Reference poses along each child and whether its hull stays clear throughout."""
-        paths = []
-        for ms in children:
-            poses = [m.reference(np.linspace(0.0, m.duration,
-                                             max(2, math.ceil(m.duration / CHECK_STEP_S) + 1)))
-                     for m in ms]
-            paths.append(np.concatenate(poses))
-        sizes = np.cumsum([0] + [len(x) for x in paths])
-        hits = self.obstacles.hull_hits(np.concatenate(paths), self.problem.footprint)
-        clear = np.array([not hits[a:b].any() for a, b in itertools.pairwise(sizes)])
-        return paths, clear
+    def nominal_path(self, ms: tuple[Maneuver, ...]) -> np.ndarray | None:
+        """Reference poses along maneuvers ms every CHECK_STEP_S, or None where the hull
+        touches an obstacle on them."""
+        path = np.concatenate([
+            m.reference(np.linspace(0.0, m.duration,
+                                    max(2, math.ceil(m.duration / CHECK_STEP_S) + 1)))
+            for m in ms])
+        return None if self.obstacles.hull_hits(path, self.problem.footprint).any() else path
+
+    def evaluate(self, parent_id: int, parent: _Node, ms: tuple[Maneuver, ...]
+                 ) -> tuple[_Node, np.ndarray] | None:
+        """The child adding ms to parent with its nominal path; None when its hull
+        collides nominally or its prediction leaves the model's domain."""
+        path = self.nominal_path(ms)
+        if path is None:
+            return None
+        node = self.child(parent_id, parent, ms)
+        return None if node is None else (node, path)
 
     def child(self, parent_id: int, parent: _Node, ms: tuple[Maneuver, ...]) -> _Node | None:
         """The node after adding maneuvers ms: only the new legs are evaluated. None when the
@@ -259,15 +264,14 @@ def _check_endpoints(search: _Search) -> None:
                           f"{p.goal[1]:g}) is within half a hull width of an obstacle")
 
 
-def _cell(node: _Node, problem: PlanningProblem) -> tuple:
-    """The search cell of a node's end: position on a grid of one hull width, heading in
+def _cell(pose: np.ndarray, nu: np.ndarray, problem: PlanningProblem) -> tuple:
+    """The search cell of a plan's end: position on a grid of one hull width, heading in
     15 degree sectors, and the reference velocity. Of the nodes inserted into one cell only
     a cheaper one is kept (dominance pruning, not in Algorithm 8: without it the trims'
     many orderings to nearly the same place flood the queue)."""
     w = problem.footprint.width
-    sector = round(node.pose[2] / CELL_HEADING) % round(2 * math.pi / CELL_HEADING)
-    return (round(node.pose[0] / w), round(node.pose[1] / w), sector,
-            *np.round(node.nu, 6))
+    sector = round(pose[2] / CELL_HEADING) % round(2 * math.pi / CELL_HEADING)
+    return (round(pose[0] / w), round(pose[1] / w), sector, *np.round(nu, 6))
 
 
 def _plan_of(nodes: list[_Node], i: int, problem: PlanningProblem, trims: dict) -> Plan:
@@ -282,6 +286,12 @@ def _plan_of(nodes: list[_Node], i: int, problem: PlanningProblem, trims: dict) 
 def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
     """Algorithm 8: the least-cost plan from the start to within tolerance of the goal.
 
+    The search is lazy: a child enters the queue with the lower bound of its f that the
+    parent's survival probability gives (Phit only grows along a plan), and is evaluated
+    (nominal hull check, Algorithm 7 on its new legs) only when it reaches the front;
+    then it re-enters with its true f. The order of expansions, and so the plan, is that
+    of evaluating every child at once, but most children are never evaluated.
+
     Raises NoPlanError (reason start_in_obstacle, goal_in_obstacle, unreachable or
     budget_exhausted) when there is none.
     """
@@ -295,13 +305,31 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
     start_nu = search.trims[problem.start_letter].nu
     nodes = [_Node(-1, (), np.asarray(problem.start, float), start_nu, np.zeros(6),
                    np.zeros((6, 6)), 0.0, 0.0, 0.0)]
-    queue = [(h0, 0, 0)]
+    h_of = [h0]
+    pending: list[tuple[int, tuple[Maneuver, ...], float]] = []
+    queue: list[tuple[float, int, bool, int]] = [(h0, 0, True, 0)]
+    order = itertools.count(1)
     tree: list[np.ndarray] = []
     goal = np.asarray(problem.goal)
     best: dict[tuple, float] = {}
     iterations = 0
     while queue:
-        _, _, i = heapq.heappop(queue)
+        _, _, evaluated, i = heapq.heappop(queue)
+        if not evaluated:
+            parent_id, ms, h = pending[i]
+            n = search.evaluate(parent_id, nodes[parent_id], ms)
+            if n is None:
+                continue
+            node, path = n
+            g, key = node.cost(time_only), _cell(node.pose, node.nu, problem)
+            if not math.isfinite(g) or best.get(key, math.inf) <= g:
+                continue
+            best[key] = g
+            nodes.append(node)
+            h_of.append(h)
+            tree.append(path[:, :2])
+            heapq.heappush(queue, (_f(node, h, time_only), next(order), True, len(nodes) - 1))
+            continue
         node = nodes[i]
         if i > 0 and np.hypot(*(node.pose[:2] - goal)) <= problem.goal_tolerance:
             return _result(search, nodes, i, iterations, tree, t0)
@@ -310,27 +338,27 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
                               f"{problem.max_iterations} iterations exhausted")
         iterations += 1
         children = search.candidates(node)
-        paths, clear = search.nominal_paths(children)
-        kept = [(ms, path) for ms, path, ok in zip(children, paths, clear, strict=True) if ok]
-        if not kept:
-            continue
-        new = [(search.child(i, node, ms), path) for ms, path in kept]
-        kept = [(n, path) for n, path in new if n is not None]
-        if not kept:
-            continue
-        h = search.heuristic(np.array([n.pose[:2] for n, _ in kept]))
-        for hn, (n, path) in zip(h, kept, strict=True):
-            g = n.cost(time_only)
-            key = _cell(n, problem)
-            if not math.isfinite(g + hn) or best.get(key, math.inf) <= g:
+        h = search.heuristic(np.array([ms[-1].end[:2] for ms in children]))
+        p_clear = math.exp(node.log_clear)
+        for hn, ms in zip(h, children, strict=True):
+            T_cost = node.T_cost + sum((problem.cw if m.letter == "w" else 1.0) * m.duration
+                                       for m in ms)
+            g_low = T_cost if time_only else T_cost / p_clear
+            key = _cell(ms[-1].end, ms[-1].nu_r, problem)
+            if not math.isfinite(g_low + hn) or best.get(key, math.inf) <= g_low:
                 continue
-            best[key] = g
-            f = g + hn
-            nodes.append(n)
-            tree.append(path[:, :2])
-            heapq.heappush(queue, (f, len(nodes) - 1, len(nodes) - 1))
+            pending.append((i, ms, float(hn)))
+            f_low = g_low + hn if time_only else (T_cost + hn) / p_clear
+            heapq.heappush(queue, (f_low, next(order), False, len(pending) - 1))
     raise NoPlanError("unreachable", "no plan: every branch of the search collides "
                       "before reaching the goal")
+
+
+def _f(node: _Node, h: float, time_only: bool) -> float:
+    """f of a node: (T + h) / (1 - Phit) (3.148, 3.149). Phit can only grow and T only by
+    at least h on the way to the goal, so this is a lower bound of the final cost, and a
+    tighter one than g + h."""
+    return node.T_cost + h if time_only else node.cost(False) + h / math.exp(node.log_clear)
 
 
 def _result(search: _Search, nodes: list[_Node], i: int, iterations: int,
