@@ -245,7 +245,10 @@ def termination_map(letter: str, nu_r: np.ndarray) -> np.ndarray | None:
 
 RELINEARIZE_HEADING = 0.01
 RELINEARIZE_SPEED = 0.002
-"""Mean heading (rad) and surge/sway (m/s) errors above which ``linearize="mean"`` steps."""
+"""Mean heading (rad) and surge/sway (m/s) errors above which ``linearize="mean"`` (and
+``"mean-path"``) relinearise."""
+LINEARIZATIONS = ("mean", "mean-path", "reference")
+"""Where ``predict_leg`` linearises: see its docstring."""
 
 
 def _force_in_reference(f_global: np.ndarray, psi_r: float) -> np.ndarray:
@@ -326,9 +329,9 @@ def _midpoint_step(
     tau: float,
     h: float,
     f_global: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Mean after h by the exponential midpoint rule on the exact error dynamics, and the
-    Jacobian at the midpoint for the covariance step.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean after h by the exponential midpoint rule on the exact error dynamics, with the
+    midpoint error and force at which ``_jacobian`` gives the covariance step.
 
     e(h) = e^{A0 h} e + int e^{A0 s} ds (d + J1^T F + N(e_mid)), with the remainder N of the
     exact dynamics (``_remainder``) taken at a predicted midpoint: second order in h, and it
@@ -341,7 +344,7 @@ def _midpoint_step(
     Phi, Gam = dyn.cached_integrator(h)
     e_mid = Phi_half @ mean + Gam_half @ (forcing + _remainder(m.nu_r, mean, f_mid))
     new_mean = Phi @ mean + Gam @ (forcing + _remainder(m.nu_r, e_mid, f_mid))
-    return new_mean, _jacobian(dyn, m.nu_r, e_mid, f_mid)
+    return new_mean, e_mid, f_mid
 
 
 def _switch(
@@ -365,13 +368,14 @@ def _switch(
     index = ALONG if m.letter in ALONG_TRACK_END else HEADING
     shift = 0.0
     start_mean = mean
+    end = m.end
     for _ in range(3):
         ref = m.reference(m.duration + shift)
         c, s = np.cos(ref[2]), np.sin(ref[2])
         pose = ref + np.array(
             [c * mean[ALONG] - s * mean[CROSS], s * mean[ALONG] + c * mean[CROSS], mean[HEADING]]
         )
-        rel = relative(m.end, pose)
+        rel = relative(end, pose)
         rate = m.nu_r[0] + mean[0] if index == ALONG else m.nu_r[2] + mean[2]
         value = rel[0] if index == ALONG else rel[2]
         if abs(rate) < 1e-9 or abs(value) < 1e-9:
@@ -385,7 +389,7 @@ def _switch(
     out[3:] = rel
     out[index] = 0.0
     if abs(shift) > 1e-9:
-        f_mid = _force_in_reference(f_global, m.end[2])
+        f_mid = _force_in_reference(f_global, end[2])
         Phi, Qd, _ = _local_step(dyn, m.nu_r, start_mean, f_mid, shift)
         cov = Phi @ cov @ Phi.T + (Qd if shift > 0 else 0.0)
     # The transported errors are in the reference frame at T + shift, turned by r_r shift
@@ -439,10 +443,15 @@ def predict_leg(
     plan's start velocity for the first maneuver, with a zero mean). Between the sample
     points ``taus`` (starting at 0) the error is propagated in steps of at most
     ``max_step``; ``gate`` may change the distribution at each sample (Algorithm 7). Every
-    step is exact for the dynamics linearised at the reference, or (``linearize="mean"``,
-    where the mean is large) by the exponential midpoint rule with the covariance through
-    the Jacobian at the midpoint. The termination criterion closes the leg.
+    step is exact for the dynamics linearised at the reference (``"reference"``, and
+    wherever the mean is small), or, where the mean is large, by the exponential midpoint
+    rule with the covariance through the Jacobian at the midpoint (``"mean"``) or through
+    the reference linearisation's cached propagator (``"mean-path"``: no exponential per
+    step, for the planner). The termination criterion closes the leg, at the shifted switch
+    time unless ``"reference"``.
     """
+    if linearize not in LINEARIZATIONS:
+        raise ValueError(f"linearize must be one of {LINEARIZATIONS}, got {linearize!r}")
     mean = mean.copy()
     mean[:3] -= m.nu_r - prev_nu
     edges = np.append(taus, m.duration)
@@ -458,7 +467,7 @@ def predict_leg(
         for i in range(pieces):
             mean, cov = _step(dyn, m, mean, cov, tau0 + i * h, h, f_global, linearize)
     T_end = termination_map(m.letter, m.nu_r)
-    if T_end is not None and linearize == "mean":
+    if T_end is not None and linearize != "reference":
         mean, cov = _switch(dyn, m, mean, cov, f_global)
     elif T_end is not None:
         mean, cov = T_end @ mean, T_end @ cov @ T_end.T
@@ -480,14 +489,18 @@ def _step(
     large = abs(mean[HEADING]) > RELINEARIZE_HEADING or np.max(np.abs(mean[:2])) > (
         RELINEARIZE_SPEED
     )
-    if linearize == "mean" and large:
-        mean, A = _midpoint_step(dyn, m, mean, tau, h, f_global)
-        Phi, Qd = (x[0] for x in _batch_covariance_steps(A[None], dyn.W, np.array([h])))
-    else:
+    if linearize == "reference" or not large:
         M, Phi, Qd = dyn.cached_step(h)
         g = np.zeros(6)
         g[:2] = _force_in_reference(f_global, m.start[2] + m.nu_r[2] * tau)
         mean = (M @ np.concatenate([mean, [1.0], g]))[:6]
+    elif linearize == "mean":
+        mean, e_mid, f_mid = _midpoint_step(dyn, m, mean, tau, h, f_global)
+        A = _jacobian(dyn, m.nu_r, e_mid, f_mid)
+        Phi, Qd = (x[0] for x in _batch_covariance_steps(A[None], dyn.W, np.array([h])))
+    else:
+        mean = _midpoint_step(dyn, m, mean, tau, h, f_global)[0]
+        Phi, Qd = dyn.cached_step(h)[1:]
     return mean, Phi @ cov @ Phi.T + Qd
 
 
@@ -511,8 +524,6 @@ def predict(
     predicted mean wherever it is large (``_local_step``), which the Monte Carlo of the
     nonlinear plant shows is needed after a start from rest and at large velocity steps.
     """
-    if linearize not in ("mean", "reference"):
-        raise ValueError(f"linearize must be 'mean' or 'reference', got {linearize!r}")
     controllers = plan_controllers(model, plan) if controllers is None else controllers
     W_nu = model.W_nu if W_nu is None else W_nu
     f_global = np.array([model.param("fU"), model.param("fV")])
