@@ -105,10 +105,40 @@ class Heuristic:
         return dijkstra(csr_matrix(weight.T), indices=len(P) - 1)
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
-        """h at plan ends (n, 2): min over visible nodes of c_n + C_n, less the tolerance."""
+        """h at plan ends (n, 2): min over visible nodes of c_n + C_n, less the tolerance.
+
+        Nodes are tried in increasing c_n + C_n, a few at a time, so the visibility test
+        (the expensive part) stops at each point's first visible node, which is its min.
+        """
         points = np.atleast_2d(np.asarray(points, dtype=float))
         P, C = self.nodes, self.cost_to_goal
-        vis = self.visible(points, P)
         c = np.linalg.norm(points[:, None] - P[None], axis=-1) / self.U * self._discounted
-        total = np.where(vis, c + C[None, :], np.inf).min(axis=1)
+        bound = c + C[None, :]
+        order = np.argsort(bound, axis=1)
+        total = np.full(len(points), np.inf)
+        open_ = np.arange(len(points))
+        for lo in range(0, len(P), VISIBILITY_BATCH):
+            cols = order[open_, lo:lo + VISIBILITY_BATCH]
+            finite = np.isfinite(bound[open_[:, None], cols])
+            vis = self.visible_pairs(points[open_], P[cols]) & finite
+            found = vis.any(axis=1)
+            first = cols[np.arange(len(open_)), vis.argmax(axis=1)]
+            total[open_[found]] = bound[open_[found], first[found]]
+            open_ = open_[~found & finite.all(axis=1)]
+            if open_.size == 0:
+                break
         return np.maximum(total - self.goal_tolerance / self.U, 0.0)
+
+    def visible_pairs(self, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """(n, m) whether the segment from point i to its own targets[i, j] avoids the
+        expanded obstacles."""
+        n, m = targets.shape[:2]
+        if self.expanded.is_empty:
+            return np.ones((n, m), dtype=bool)
+        segs = np.stack(np.broadcast_arrays(points[:, None, :], targets), axis=2)
+        lines = shapely.linestrings(segs.reshape(n * m, 2, 2))
+        return ~shapely.intersects(lines, self.expanded).reshape(n, m)
+
+
+VISIBILITY_BATCH = 3
+"""Nodes per point tested for visibility at a time by ``Heuristic.__call__``."""
