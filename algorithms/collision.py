@@ -265,9 +265,16 @@ def hull_constraints(
     c, s = math.cos(ref[2]), math.sin(ref[2])
     ex, ey = mean[ALONG], mean[CROSS]
     pose = ref + np.array([c * ex - s * ey, s * ex + c * ey, mean[HEADING]])
+    # The hull's points move with the position error and swing with the heading error by
+    # at most the half diagonal: beyond REACH_SD such sd an obstacle is not gated.
+    half_diagonal = 0.5 * math.hypot(footprint.length, footprint.width)
+    reach = REACH_SD * (math.sqrt(max(np.linalg.eigvalsh(
+        cov[ALONG:CROSS + 1, ALONG:CROSS + 1]).max(), 0.0)) + half_diagonal * math.sqrt(
+        max(cov[HEADING, HEADING], 0.0)))
+    # No hull point is nearer an obstacle than the centre less the half diagonal.
+    if not np.any(obstacles.distance(pose[:2]) <= reach + half_diagonal):
+        return np.zeros((0, 6)), np.zeros(0)
     dist, direction, point = obstacles.hull_clearance(pose, footprint)
-    reach = REACH_SD * math.sqrt(max(np.linalg.eigvalsh(cov[ALONG:CROSS + 1,
-                                                            ALONG:CROSS + 1]).max(), 0.0))
     near = np.flatnonzero(dist[0] <= reach)
     if near.size == 0:
         return np.zeros((0, 6)), np.zeros(0)
@@ -285,8 +292,8 @@ def hull_constraints(
     V = np.einsum("ni,ij,nj->n", h, cov, h)
     keep: list[int] = []
     for i in np.argsort(d, kind="stable"):
-        if d[i] > reach:
-            break
+        if d[i] > REACH_SD * math.sqrt(max(V[i], 0.0)):
+            continue
         if any(h[i] @ cov @ h[j] > IMPLIED_CORRELATION * math.sqrt(V[i] * V[j])
                for j in keep):
             continue
@@ -299,7 +306,8 @@ IMPLIED_CORRELATION = 0.99
 
 
 REACH_SD = 8.0
-"""Obstacles farther than this many position sd from the mean hull are not gated."""
+"""Constraints farther than this many sd of their output from the mean are not gated: they
+would clear with probability 1 - 6e-16."""
 
 
 def leg_with_gates(
@@ -315,13 +323,16 @@ def leg_with_gates(
     footprint: Footprint,
     f_global: np.ndarray,
     max_step: float = 0.5,
+    linearize: str = "mean",
 ) -> tuple[LegPrediction, float]:
-    """One maneuver of Algorithm 7: the leg's prediction and log P(no hit on this leg)."""
+    """One maneuver of Algorithm 7: the leg's prediction and log P(no hit on this leg).
+
+    ``linearize`` is ``predict_leg``'s."""
     times = gate_times(start_time, m.duration, dt_obs)
     taus = np.unique(np.concatenate([[0.0], times]))
     gates = ObstacleGates(m, obstacles, footprint, times)
     leg = predict_leg(m, dyn, prev_nu, mean, cov, taus, f_global=f_global, max_step=max_step,
-                      gate=gates)
+                      gate=gates, linearize=linearize)
     return leg, gates.log_clear
 
 
@@ -333,10 +344,12 @@ def plan_collision_probability(
     *,
     dt_obs: float | None = None,
     controllers: tuple[Controller, ...] | None = None,
+    linearize: str = "mean",
 ) -> float:
     """Phit of (3.144) for a whole plan (Algorithm 7), leg by leg as the planner does it.
 
-    dt_obs defaults to (3.142) for the vessel's forward trim b at the plan's speed.
+    dt_obs defaults to (3.142) for the vessel's forward trim b at the plan's speed;
+    ``linearize`` is ``predict_leg``'s (the planner uses ``PLANNER_LINEARIZE``).
     """
     controllers = plan_controllers(model, plan) if controllers is None else controllers
     f_global = np.array([model.param("fU"), model.param("fV")])
@@ -349,6 +362,6 @@ def plan_collision_probability(
     for m, start, ctrl in zip(plan.maneuvers, plan.starts, controllers, strict=True):
         leg, lc = leg_with_gates(m, dyns[id(ctrl)], prev_nu, mean, cov, start_time=start,
                                  dt_obs=dt_obs, obstacles=obstacles, footprint=footprint,
-                                 f_global=f_global)
+                                 f_global=f_global, linearize=linearize)
         mean, cov, prev_nu, log_clear = leg.end_mean, leg.end_cov, m.nu_r, log_clear + lc
     return float(-np.expm1(log_clear))

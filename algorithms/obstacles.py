@@ -67,6 +67,18 @@ class ObstacleMap:
             return np.zeros(len(points), dtype=bool)
         return shapely.intersects_xy(self.union, points[:, 0], points[:, 1])
 
+    @cached_property
+    def _prepared(self) -> np.ndarray:
+        """The polygons as a prepared shapely array, for vectorised distances."""
+        geoms = np.array(self.polygons, dtype=object)
+        shapely.prepare(geoms)
+        return geoms
+
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Distance (n, k) from each point (n, 2) to each of the k obstacles."""
+        points = shapely.points(np.atleast_2d(points))
+        return shapely.distance(points[:, None], self._prepared[None, :])
+
     def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Distance (n, k) and unit direction (n, k, 2) from each point to the nearest point
         of each of the k obstacles (direction zero inside an obstacle)."""
