@@ -26,6 +26,7 @@ from algorithms.collision import forward_sample_time, leg_with_gates, plan_colli
 from algorithms.control import design_controller
 from algorithms.error_stats import (
     HEADING,
+    LINEARIZATIONS,
     ErrorPrediction,
     ManeuverDynamics,
     maneuver_dynamics,
@@ -47,8 +48,16 @@ from algorithms.scenario import Scenario
 
 NO_PLAN_REASONS = frozenset({"start_in_obstacle", "goal_in_obstacle", "unreachable",
                              "budget_exhausted"})
+MAX_ITERATIONS = 2000
+"""Default search budget (expansions): islands_current's robust plan needs about 800, since
+the heuristic (time alone) cannot see the gap's collision risk."""
 MAX_MEAN_HEADING = 0.5
 """Predicted mean heading error (rad) beyond which a branch is outside the model's domain."""
+PLANNER_LINEARIZE = "mean-path"
+"""The planner's leg prediction (``predict_leg``): the mean relinearised where it is large,
+as ``predict`` does, but the covariance through each trim's cached reference-linearised
+propagators instead of one matrix exponential per step; benchmarks/collision_vs_montecarlo.py
+prints the Phit of both against the Monte Carlo."""
 CHECK_STEP_S = 0.25
 CELL_HEADING = math.radians(15.0)
 """Spacing of the hull poses tested against the obstacles along a nominal maneuver."""
@@ -81,8 +90,9 @@ class PlanningProblem:
     footprint: Footprint = field(default_factory=Footprint)
     waypoint_offset: float | None = None
     cw: float = 1.0
-    max_iterations: int = 400
+    max_iterations: int = MAX_ITERATIONS
     max_step: float = 0.5
+    linearize: str = PLANNER_LINEARIZE
 
     def __post_init__(self) -> None:
         if self.start_letter not in TRIM_GRID:
@@ -91,6 +101,8 @@ class PlanningProblem:
             raise PlanError(f"waypoint discount cw must be in (0, 1], got {self.cw}")
         if self.max_iterations < 1:
             raise PlanError(f"max_iterations must be at least 1, got {self.max_iterations}")
+        if self.linearize not in LINEARIZATIONS:
+            raise PlanError(f"linearize must be one of {LINEARIZATIONS}, got {self.linearize!r}")
 
     @property
     def offset(self) -> float:
@@ -242,7 +254,8 @@ class _Search:
                         leg, lc = leg_with_gates(
                             m, self.dyn[m.letter], nu, mean, cov, start_time=T,
                             dt_obs=self.dt_obs, obstacles=self.obstacles,
-                            footprint=p.footprint, f_global=self.f_global, max_step=p.max_step)
+                            footprint=p.footprint, f_global=self.f_global, max_step=p.max_step,
+                            linearize=p.linearize)
                 except (ValueError, np.linalg.LinAlgError):
                     return None
                 mean, cov, log_clear = leg.end_mean, leg.end_cov, log_clear + lc
@@ -289,8 +302,9 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
     The search is lazy: a child enters the queue with the lower bound of its f that the
     parent's survival probability gives (Phit only grows along a plan), and is evaluated
     (nominal hull check, Algorithm 7 on its new legs) only when it reaches the front;
-    then it re-enters with its true f. The order of expansions, and so the plan, is that
-    of evaluating every child at once, but most children are never evaluated.
+    then it re-enters with its true f. Every f in the queue is a lower bound of its
+    final cost, so the plan is still the least-cost one, and most children are never
+    evaluated.
 
     Raises NoPlanError (reason start_in_obstacle, goal_in_obstacle, unreachable or
     budget_exhausted) when there is none.
@@ -338,13 +352,14 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
                               f"{problem.max_iterations} iterations exhausted")
         iterations += 1
         children = search.candidates(node)
-        h = search.heuristic(np.array([ms[-1].end[:2] for ms in children]))
+        ends = np.array([ms[-1].end for ms in children])
+        h = search.heuristic(ends[:, :2])
         p_clear = math.exp(node.log_clear)
-        for hn, ms in zip(h, children, strict=True):
+        for hn, ms, end in zip(h, children, ends, strict=True):
             T_cost = node.T_cost + sum((problem.cw if m.letter == "w" else 1.0) * m.duration
                                        for m in ms)
             g_low = T_cost if time_only else T_cost / p_clear
-            key = _cell(ms[-1].end, ms[-1].nu_r, problem)
+            key = _cell(end, ms[-1].nu_r, problem)
             if not math.isfinite(g_low + hn) or best.get(key, math.inf) <= g_low:
                 continue
             pending.append((i, ms, float(hn)))
@@ -368,7 +383,7 @@ def _result(search: _Search, nodes: list[_Node], i: int, iterations: int,
     node = nodes[i]
     if search.time_only:
         p_hit = plan_collision_probability(chosen, p.vessel, search.obstacles, p.footprint,
-                                           dt_obs=search.dt_obs)
+                                           dt_obs=search.dt_obs, linearize=p.linearize)
     else:
         p_hit = float(-math.expm1(node.log_clear))
     prediction = predict(chosen, p.vessel)

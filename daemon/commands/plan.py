@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from algorithms.plan_io import format_plan, plan_to_json
-from algorithms.planner import PlanningProblem, plan
+from algorithms.planner import MAX_ITERATIONS, PlanningProblem, plan
 from algorithms.scenario import load_scenario
 from daemon.commands._shared import write_json
 from daemon.commands.predict import prediction_json
@@ -19,7 +19,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", help="scenario TOML file (see scenarios/)")
     p.add_argument("--time-only", action="store_true",
                    help="minimise the duration alone, ignoring the collision probability")
-    p.add_argument("--max-iterations", type=int, default=400, help="search budget")
+    p.add_argument("--max-iterations", type=int, default=MAX_ITERATIONS,
+                   help=f"search budget in expansions (default {MAX_ITERATIONS})")
     p.add_argument("--png", type=Path, help="write the map, search tree and plan to this PNG")
     p.add_argument("--json", type=Path,
                    help="write the plan (accepted by usv predict/mc --plan) to this JSON")

@@ -15,7 +15,7 @@ from algorithms.maneuvers import relative
 from algorithms.model import load_vessel
 from algorithms.obstacles import Footprint, ObstacleMap
 from algorithms.plan_io import format_plan, parse_plan
-from algorithms.planner import NoPlanError, PlanningProblem, _Search, plan
+from algorithms.planner import PLANNER_LINEARIZE, NoPlanError, PlanningProblem, _Search, plan
 from algorithms.scenario import load_scenario
 
 VESSEL = load_vessel()
@@ -57,7 +57,7 @@ def test_heuristic_never_exceeds_the_cost_to_go_along_the_plan_found(robust):
 def test_incremental_collision_probability_equals_the_whole_plan_evaluation(robust):
     search = _Search(_problem(), False)
     whole = plan_collision_probability(robust.plan, VESSEL, search.obstacles, Footprint(),
-                                       dt_obs=search.dt_obs)
+                                       dt_obs=search.dt_obs, linearize=PLANNER_LINEARIZE)
     assert whole == pytest.approx(robust.p_hit, rel=1e-9, abs=1e-15)
 
 
