@@ -47,7 +47,8 @@ def covariance_propagator(A0: np.ndarray, W: np.ndarray, h: float) -> tuple[np.n
     From (3.63)-(3.65): e^{M h} with M = [[-A0^T, 0], [W, A0]] gives Y1 = e^{-A0^T h} and,
     from Sigma(0) = 0, Y2, so Qd = Y2 Y1^-1 and Phi = Y1^-T. When Y1 is too ill-conditioned
     (a long step on a stable loop), the steady state Sigma_inf of (3.67) gives the exact
-    Qd = Sigma_inf - Phi Sigma_inf Phi^T instead.
+    Qd = Sigma_inf - Phi Sigma_inf Phi^T instead. Raises LinAlgError where the exponential
+    overflows (a step far outside the model's domain, which the planner then discards).
     """
     n = A0.shape[0]
     M = np.zeros((2 * n, 2 * n))
@@ -55,6 +56,8 @@ def covariance_propagator(A0: np.ndarray, W: np.ndarray, h: float) -> tuple[np.n
     M[n:, :n] = W
     M[n:, n:] = A0
     E = expm(M * h)
+    if not np.all(np.isfinite(E)):
+        raise np.linalg.LinAlgError(f"the covariance exponential over {h:.3g} s overflowed")
     Y1, Y2 = E[:n, :n], E[n:, :n]
     if np.linalg.cond(Y1) < 1e10:
         Y1_inv = np.linalg.inv(Y1)
