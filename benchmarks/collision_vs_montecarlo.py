@@ -3,8 +3,9 @@
 1. Algorithm 6 on System 2 of 3.7.1 (Euler-Maruyama, 0.01 s steps): a constant wall and a
    sinusoidal constraint from t0 = 5 s; predicted and measured survival, worst gap.
 2. Algorithm 7 on every planning scenario's robust and time-only plans against the
-   nonlinear plant, hull contact tested every control period: predicted Phit, measured rate
-   with its 95% Clopper-Pearson interval, and their ratio.
+   nonlinear plant, hull contact tested every control period: Phit as the planner predicts
+   it (PLANNER_LINEARIZE) and with predict's default linearize="mean", the measured rate
+   with its 95% Clopper-Pearson interval, and the ratios; then robust against time-only.
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/collision_vs_montecarlo.py [RUNS]
 """
@@ -15,11 +16,11 @@ import sys
 
 import numpy as np
 
-from algorithms.collision import survival_probability
+from algorithms.collision import plan_collision_probability, survival_probability
 from algorithms.error_stats import plan_controllers, predict
 from algorithms.obstacles import ObstacleMap
 from algorithms.plan_io import format_plan
-from algorithms.planner import PlanningProblem, plan
+from algorithms.planner import PLANNER_LINEARIZE, PlanningProblem, plan
 from algorithms.scenario import load_scenario
 from sim.collisions import clopper_pearson, hull_contact
 from sim.montecarlo import run_plan
@@ -68,8 +69,16 @@ def part1(runs: int) -> None:
               f"{50 / np.sqrt(runs):.2f} points)\n    pred/MC {marks}")
 
 
+def _verdict(pred: float, rate: float) -> str:
+    if rate <= 0.01:
+        return "measured <= 1%"
+    return "within 1.5x" if 1 / 1.5 <= pred / rate <= 1.5 else "OUTSIDE 1.5x"
+
+
 def part2(runs: int) -> None:
-    print(f"\nAlgorithm 7 vs {runs}-run Monte Carlo of the nonlinear plant (hull contact)")
+    print(f"\nAlgorithm 7 vs {runs}-run Monte Carlo of the nonlinear plant (hull contact); "
+          f"Phit as planned ({PLANNER_LINEARIZE}) and with linearize=mean")
+    table = []
     for name in SCENARIOS:
         sc = load_scenario(f"scenarios/{name}.toml")
         problem = PlanningProblem.from_scenario(sc)
@@ -78,6 +87,8 @@ def part2(runs: int) -> None:
         for time_only in (False, True):
             res = plan(problem, time_only=time_only)
             p = res.plan
+            p_mean = plan_collision_probability(p, sc.vessel, obstacles, problem.footprint,
+                                                linearize="mean")
             pred = predict(p, sc.vessel)
             mc = run_plan(p, plan_controllers(sc.vessel, p), sc.vessel, runs=runs,
                           samples=(pred.maneuver, pred.tau), seed=11,
@@ -85,17 +96,21 @@ def part2(runs: int) -> None:
             hits = int(np.isfinite(mc.first_contact).sum())
             lo, hi = clopper_pearson(hits, runs)
             rate = hits / runs
-            rates[time_only] = (rate, res.duration)
+            rates[time_only] = (rate, lo, hi, res.duration, res.p_hit)
             ratio = res.p_hit / rate if rate > 0 else float("nan")
-            verdict = ("within 1.5x" if 1 / 1.5 <= ratio <= 1.5 else "OUTSIDE 1.5x") if (
-                rate > 0.01) else "measured <= 1%"
+            ratio_m = p_mean / rate if rate > 0 else float("nan")
             print(f"  {name:16s} {'time-only' if time_only else 'robust':9s} "
-                  f"{format_plan(p)}\n    T {res.duration:5.1f} s  predicted {res.p_hit:6.2%}  "
-                  f"measured {rate:6.2%} [{lo:.2%}, {hi:.2%}]  ratio {ratio:5.2f}  {verdict}")
-        (r_rate, r_T), (t_rate, t_T) = rates[False], rates[True]
-        print(f"    robust vs time-only: {r_T / t_T - 1:+.1%} duration, collision rate "
-              f"{r_rate:.2%} vs {t_rate:.2%}"
-              + (f" ({t_rate / r_rate:.1f}x lower)" if r_rate > 0 else ""))
+                  f"{format_plan(p)}\n    T {res.duration:5.1f} s  predicted {res.p_hit:6.2%} "
+                  f"(mean {p_mean:6.2%})  measured {rate:6.2%} [{lo:.2%}, {hi:.2%}]  "
+                  f"ratio {ratio:5.2f} (mean {ratio_m:5.2f})  {_verdict(res.p_hit, rate)}")
+        table.append((name, rates[False], rates[True]))
+    print("\nRobust vs time-only (measured collision rate, 95% interval)")
+    print(f"  {'scenario':16s} {'robust T':>8s} {'rate':>22s} | {'time-only T':>11s} "
+          f"{'rate':>22s} | {'longer':>7s} {'safer':>7s}")
+    for name, (r, rlo, rhi, rT, _), (t, tlo, thi, tT, _) in table:
+        safer = f"{t / r:6.1f}x" if r > 0 else "   inf"
+        print(f"  {name:16s} {rT:7.1f}s {r:6.2%} [{rlo:6.2%},{rhi:6.2%}] | {tT:10.1f}s "
+              f"{t:6.2%} [{tlo:6.2%},{thi:6.2%}] | {rT / tT - 1:+6.1%} {safer}")
 
 
 if __name__ == "__main__":
