@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 from scipy.linalg import solve_continuous_lyapunov
 from scipy.special import erf, log_ndtr, ndtr
 
@@ -145,31 +146,27 @@ def truncated_moments(
 
 
 def gate_update(
-    mean: np.ndarray, cov: np.ndarray, h: np.ndarray, limit: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One gate of Algorithm 7 (steps 8-12) on a batch of error distributions.
+    mean: np.ndarray, cov: np.ndarray, h: np.ndarray, limit: float
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """One gate of Algorithm 7 (steps 8-12) on one error distribution.
 
-    mean (n, 6) and cov (n, 6, 6) are reference-local errors e0; the run hits when the
-    output y = h . e0 >= ``limit`` (n,). With h the unit vector toward the obstacle in the
+    mean (6,) and cov (6, 6) are the reference-local error e0; the run hits when the
+    output y = h . e0 >= ``limit``. With h the unit vector toward the obstacle in the
     reference frame's [along, cross] entries this is the rotation J_d of (3.143); a heading
     entry adds the hull point's swing with the heading error. Returns the probability of
     clearing the gate and the mean and covariance of the normal that matches the surviving
     distribution's moments (3.139).
     """
-    ybar = np.einsum("ni,ni->n", h, mean)
-    Sh = np.einsum("nij,nj->ni", cov, h)
-    V = np.einsum("ni,ni->n", h, Sh)
-    spread = V > MIN_GATE_VARIANCE
-    V = np.where(spread, V, 1.0)
+    ybar = float(h @ mean)
+    Sh = cov @ h
+    V = float(h @ Sh)
+    if V <= MIN_GATE_VARIANCE:
+        # A (nearly) deterministic error passes or hits with certainty and is not reshaped.
+        return float(ybar < limit), mean, cov
     p_clear, y_d, V_d = truncated_moments(ybar, V, limit)
-    # A (nearly) deterministic error passes or hits with certainty and is not reshaped.
-    p_clear = np.where(spread, p_clear, (ybar < limit).astype(float))
-    y_d, V_d = np.where(spread, y_d, ybar), np.where(spread, V_d, V)
-    gain = Sh / V[:, None]
-    new_mean = mean + gain * (y_d - ybar)[:, None]
-    shrink = (V_d - V)[:, None, None]
-    new_cov = cov + shrink * gain[:, :, None] * gain[:, None, :]
-    return p_clear, new_mean, 0.5 * (new_cov + np.transpose(new_cov, (0, 2, 1)))
+    gain = Sh / V
+    new_cov = cov + (V_d - V) * np.outer(gain, gain)
+    return float(p_clear), mean + gain * (y_d - ybar), 0.5 * (new_cov + new_cov.T)
 
 
 def optimal_sample_time(A0: np.ndarray, W: np.ndarray, index: int = CROSS) -> float:
@@ -238,11 +235,10 @@ class ObstacleGates:
             return mean, cov
         h, limit = hull_constraints(self.maneuver.reference(tau), mean, cov, self.obstacles,
                                     self.footprint)
-        m, S = mean[None], cov[None]
         for k in range(len(limit)):
-            p, m, S = gate_update(m, S, h[k:k + 1], limit[k:k + 1])
-            self.log_clear += float(np.log(max(p[0], 1e-300)))
-        return m[0], S[0]
+            p, mean, cov = gate_update(mean, cov, h[k], float(limit[k]))
+            self.log_clear += math.log(max(p, 1e-300))
+        return mean, cov
 
 
 def hull_constraints(
@@ -274,17 +270,18 @@ def hull_constraints(
     # No hull point is nearer an obstacle than the centre less the half diagonal.
     if not np.any(obstacles.distance(pose[:2]) <= reach + half_diagonal):
         return np.zeros((0, 6)), np.zeros(0)
-    dist, direction, point = obstacles.hull_clearance(pose, footprint)
+    corners = footprint.corners(pose)[0]
+    dist, direction, point = obstacles.nearest_points(np.concatenate(
+        [footprint.hulls(pose), shapely.points(corners)]))
     near = np.flatnonzero(dist[0] <= reach)
     if near.size == 0:
         return np.zeros((0, 6)), np.zeros(0)
-    corners = footprint.corners(pose)[0]
-    c_dist, c_dir = obstacles.nearest(corners)
-    d = np.concatenate([dist[0, near], c_dist[:, near].T.ravel()])
-    u = np.concatenate([direction[0, near], np.transpose(c_dir[:, near], (1, 0, 2)
+    # rows: the hull's nearest point to each near obstacle, then each corner's
+    d = np.concatenate([dist[0, near], dist[1:, near].T.ravel()])
+    u = np.concatenate([direction[0, near], np.transpose(direction[1:, near], (1, 0, 2)
                                                          ).reshape(-1, 2)])
-    arm = np.concatenate([point[0, near], np.repeat(corners[None], len(near), 0
-                                                    ).reshape(-1, 2)]) - pose[:2]
+    arm = np.concatenate([point[0, near], np.transpose(point[1:, near], (1, 0, 2)
+                                                       ).reshape(-1, 2)]) - pose[:2]
     h = np.zeros((len(d), 6))
     h[:, ALONG] = c * u[:, 0] + s * u[:, 1]
     h[:, CROSS] = -s * u[:, 0] + c * u[:, 1]

@@ -82,7 +82,7 @@ class ObstacleMap:
     def nearest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Distance (n, k) and unit direction (n, k, 2) from each point to the nearest point
         of each of the k obstacles (direction zero inside an obstacle)."""
-        return self._nearest(shapely.points(np.atleast_2d(points)))
+        return self.nearest_points(shapely.points(np.atleast_2d(points)))[:2]
 
     def hull_clearance(
         self, poses: np.ndarray, footprint: Footprint
@@ -90,7 +90,7 @@ class ObstacleMap:
         """Distance (n, k) from the hull at each pose to each obstacle, the unit direction
         (n, k, 2) from the hull's nearest point toward the obstacle's, and that hull point
         (n, k, 2)."""
-        return self._nearest(footprint.hulls(np.atleast_2d(poses)), with_points=True)
+        return self.nearest_points(footprint.hulls(np.atleast_2d(poses)))
 
     def hull_hits(self, poses: np.ndarray, footprint: Footprint) -> np.ndarray:
         """Whether the hull at each pose (n, 3) touches any obstacle."""
@@ -99,7 +99,10 @@ class ObstacleMap:
             return np.zeros(len(poses), dtype=bool)
         return shapely.intersects(footprint.hulls(poses), self.union)
 
-    def _nearest(self, geoms: np.ndarray, with_points: bool = False) -> tuple:
+    def nearest_points(self, geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Distance (n, k) from each geometry to each obstacle, the unit direction (n, k, 2)
+        from its nearest point toward the obstacle's (zero where they touch), and its
+        nearest point (n, k, 2)."""
         n, k = len(geoms), len(self.polygons)
         dist = np.empty((n, k))
         direction = np.zeros((n, k, 2))
@@ -111,4 +114,4 @@ class ObstacleMap:
             ok = dist[:, j] > 0.0
             direction[ok, j] = delta[ok] / dist[ok, j, None]
             points[:, j] = line[:, 0]
-        return (dist, direction, points) if with_points else (dist, direction)
+        return dist, direction, points

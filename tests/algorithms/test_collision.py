@@ -48,23 +48,24 @@ def test_gate_update_matches_the_moments_of_the_truncated_joint_normal():
     h = np.zeros(6)
     h[ALONG], h[CROSS], h[5] = u[0], u[1], 0.3
     limit = h @ mean + 0.1
-    p, new_mean, new_cov = gate_update(mean[None], cov[None], h[None], np.array([limit]))
+    p, new_mean, new_cov = gate_update(mean, cov, h, limit)
     # Numerical integration: importance-free exact sampling of the joint normal, cut at
     # the gate. 400k samples give moments to about 0.2% of their spread.
     x = multivariate_normal(mean, cov).rvs(400_000, random_state=rng)
     keep = x @ h < limit
-    assert p[0] == pytest.approx(keep.mean(), abs=3e-3)
+    assert p == pytest.approx(keep.mean(), abs=3e-3)
     sd = np.sqrt(np.diag(cov))
-    assert np.abs(new_mean[0] - x[keep].mean(axis=0)) / sd == pytest.approx(0, abs=6e-3)
+    assert np.abs(new_mean - x[keep].mean(axis=0)) / sd == pytest.approx(0, abs=6e-3)
     emp = np.cov(x[keep].T)
-    assert np.abs(new_cov[0] - emp) / np.outer(sd, sd) == pytest.approx(0, abs=1e-2)
+    assert np.abs(new_cov - emp) / np.outer(sd, sd) == pytest.approx(0, abs=1e-2)
 
 
 def test_a_deterministic_error_passes_a_gate_unchanged():
-    h = np.zeros((1, 6))
-    h[0, CROSS] = 1.0
-    p, m, S = gate_update(np.zeros((1, 6)), np.zeros((1, 6, 6)), h, np.array([0.2]))
-    assert p[0] == 1.0 and not m.any() and not S.any()
+    h = np.zeros(6)
+    h[CROSS] = 1.0
+    p, m, S = gate_update(np.zeros(6), np.zeros((6, 6)), h, 0.2)
+    assert p == 1.0 and not m.any() and not S.any()
+    assert gate_update(np.zeros(6), np.zeros((6, 6)), h, -0.1)[0] == 0.0
 
 
 def test_absorption_rate_vanishes_without_a_constraint_and_for_a_fast_receding_wall():
