@@ -4,9 +4,11 @@ Algorithm 6 (3.7.3) is for a linear system x' = A x + G w, w ~ N(0, W), with a s
 output y = c x of zero mean that must stay below a moving constraint d(t) > 0; it is valid
 when the noise does not drive the output directly (c G W G^T c^T = 0).
 
-Algorithm 7 (3.7.8) samples the obstacles every dt_obs seconds along a plan: at each sample
-the error distribution is cut by a gate toward the nearest point of every obstacle, and the
-cut distribution is replaced by the normal of equal mean and covariance. The thesis prints
+Algorithm 7 (3.7.8) samples the obstacles once every dt_obs seconds along a plan (here at
+the nominal closest approach within each dt_obs window, see ``gate_times``): at each sample
+the error distribution is cut by a gate toward the obstacles' nearest points (from the hull's
+nearest point and its corners, ``hull_constraints``), and the cut distribution is replaced
+by the normal of equal mean and covariance. The thesis prints
 (3.137)-(3.138) as unnormalised moments and rescales only the off-diagonal terms of the cut
 row by sqrt(Vd/V); here the whole state's mean and covariance are those of the truncated
 joint normal (every other state regresses linearly on y), which is what "a normal of equal
@@ -16,6 +18,7 @@ truncated density confirms (tests/algorithms/test_collision.py).
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -194,22 +197,43 @@ def forward_sample_time(model: VesselModel, U: float) -> float:
     return optimal_sample_time(dyn.A0, dyn.W)
 
 
-def gate_times(start: float, duration: float, dt_obs: float) -> np.ndarray:
-    """Leg-local gate times: the leg's start and the plan-time grid j dt_obs in
-    [start, start + duration).
-
-    The spacing (3.142) balances the gates against the diffusion of a continuous
-    distribution between them. At a maneuver's start the distribution jumps instead (the
-    velocity step of (3.75) and the termination criterion's map), and the mass it moves
-    beyond an obstacle is absorbed at once, as Algorithm 6 does where a constraint
-    appears (3.7.5). Without that gate a fixed-phase grid samples the risk after a
-    transition wherever the grid happens to fall: 0.64 of the measured collision rate on
-    wall_backout's robust plan, 1.00 with it (benchmarks/collision_vs_montecarlo.py).
-    """
+def gate_windows(start: float, duration: float, dt_obs: float) -> np.ndarray:
+    """Leg-local edges [0, ..., duration] of the windows that the plan-time grid j dt_obs
+    cuts a leg starting at plan time ``start`` into; each window gets one gate."""
     first = math.ceil(start / dt_obs - 1e-9)
-    times = np.arange(first, math.ceil((start + duration) / dt_obs - 1e-9)) * dt_obs - start
-    times = times[(times >= -1e-9) & (times < duration - 1e-9)].clip(min=0.0)
-    return np.unique(np.concatenate([[0.0], times]))
+    grid = np.arange(first, math.ceil((start + duration) / dt_obs - 1e-9)) * dt_obs - start
+    grid = grid[(grid > 1e-9) & (grid < duration - 1e-9)]
+    return np.concatenate([[0.0], grid, [duration]])
+
+
+def gate_times(
+    m: Maneuver, start: float, dt_obs: float, obstacles: ObstacleMap, footprint: Footprint
+) -> np.ndarray:
+    """Leg-local gate times: in each window of ``gate_windows``, the time at which the
+    nominal hull comes closest to an obstacle (sampled every GATE_SEARCH_STEP).
+
+    The spacing (3.142) is derived for a wall alongside the path, where every time in a
+    window is as good as another. Passing an obstacle's corner, or right after a transition
+    has widened the distribution, the risk peaks for a second or two, and a grid of fixed
+    phase samples it wherever it happens to fall: predicted/measured 0.49 on
+    islands_current's robust plan, whose stern swings past the lower island's corner
+    between two grid times, 0.90 with the gate at the closest approach
+    (benchmarks/collision_vs_montecarlo.py). One gate per window keeps the density of
+    (3.142).
+    """
+    edges = gate_windows(start, m.duration, dt_obs)
+    if not obstacles.polygons:
+        return edges[:-1]
+    times = []
+    for lo, hi in itertools.pairwise(edges):
+        tau = np.arange(lo, hi - 1e-9, GATE_SEARCH_STEP)
+        clearance = shapely.distance(footprint.hulls(m.reference(tau)), obstacles.union)
+        times.append(float(tau[np.argmin(clearance)]))
+    return np.array(times)
+
+
+GATE_SEARCH_STEP = 0.25
+"""Spacing (s) of the nominal poses among which each window's gate time is chosen."""
 
 
 @dataclass
@@ -325,7 +349,7 @@ def leg_with_gates(
     """One maneuver of Algorithm 7: the leg's prediction and log P(no hit on this leg).
 
     ``linearize`` is ``predict_leg``'s."""
-    times = gate_times(start_time, m.duration, dt_obs)
+    times = gate_times(m, start_time, dt_obs, obstacles, footprint)
     taus = np.unique(np.concatenate([[0.0], times]))
     gates = ObstacleGates(m, obstacles, footprint, times)
     leg = predict_leg(m, dyn, prev_nu, mean, cov, taus, f_global=f_global, max_step=max_step,

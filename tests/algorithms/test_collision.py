@@ -13,12 +13,14 @@ from algorithms.collision import (
     absorption_rate,
     gate_times,
     gate_update,
+    gate_windows,
     hull_constraints,
     optimal_sample_time,
     survival_probability,
     truncated_moments,
 )
 from algorithms.error_stats import ALONG, CROSS
+from algorithms.maneuvers import Maneuver
 from algorithms.obstacles import Footprint, ObstacleMap
 
 # System 2 of 3.7.1: x = [v, r, y, psi].
@@ -93,10 +95,22 @@ def test_optimal_gate_spacing_reproduces_the_wall_rate():
     assert 1.0 < dt < 4.0  # the thesis found 1.87 s for its (unstated) path-following case
 
 
-def test_gates_sit_at_each_leg_start_and_on_the_plan_time_grid():
-    assert gate_times(0.0, 5.0, 2.0) == pytest.approx([0.0, 2.0, 4.0])
-    assert gate_times(5.0, 5.0, 2.0) == pytest.approx([0.0, 1.0, 3.0])
-    assert gate_times(5.0, 0.5, 2.0) == pytest.approx([0.0])
+def test_the_plan_time_grid_cuts_each_leg_into_gate_windows():
+    assert gate_windows(0.0, 5.0, 2.0) == pytest.approx([0.0, 2.0, 4.0, 5.0])
+    assert gate_windows(5.0, 5.0, 2.0) == pytest.approx([0.0, 1.0, 3.0, 5.0])
+    assert gate_windows(5.0, 0.5, 2.0) == pytest.approx([0.0, 0.5])
+
+
+def test_each_window_gates_where_the_hull_passes_closest():
+    # Driving along +X at 0.15 m/s past a post at X = 1.5 m, 0.3 m to port: one window
+    # spans the whole leg, and its gate is where the hull is abreast of the post.
+    post = ObstacleMap((Polygon([(1.45, 0.4), (1.55, 0.4), (1.55, 0.5), (1.45, 0.5)]),))
+    leg = Maneuver("b", np.array([0.15, 0.0, 0.0]), np.zeros(3), 20.0, np.zeros(3))
+    times = gate_times(leg, 0.0, 30.0, post, Footprint())
+    assert len(times) == 1 and 1.5 - 0.625 <= 0.15 * times[0] <= 1.5 + 0.625
+    # Without obstacles the gates sit at the window starts.
+    assert gate_times(leg, 1.0, 3.0, ObstacleMap(()), Footprint()) == pytest.approx(
+        gate_windows(1.0, 20.0, 3.0)[:-1])
 
 
 def test_a_wall_alongside_is_gated_at_both_ends_of_the_hull():
