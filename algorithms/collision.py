@@ -5,7 +5,8 @@ output y = c x of zero mean that must stay below a moving constraint d(t) > 0; i
 when the noise does not drive the output directly (c G W G^T c^T = 0).
 
 Algorithm 7 (3.7.8) samples the obstacles once every dt_obs seconds along a plan (here at
-the nominal closest approach within each dt_obs window, see ``gate_times``): at each sample
+the peak of the hit probability within each dt_obs window, see ``ObstacleGates``): at each
+sample
 the error distribution is cut by a gate toward the obstacles' nearest points (from the hull's
 nearest point and its corners, ``hull_constraints``), and the cut distribution is replaced
 by the normal of equal mean and covariance. The thesis prints
@@ -206,59 +207,61 @@ def gate_windows(start: float, duration: float, dt_obs: float) -> np.ndarray:
     return np.concatenate([[0.0], grid, [duration]])
 
 
-def gate_times(
-    m: Maneuver, start: float, dt_obs: float, obstacles: ObstacleMap, footprint: Footprint
-) -> np.ndarray:
-    """Leg-local gate times: in each window of ``gate_windows``, the time at which the
-    nominal hull comes closest to an obstacle (sampled every GATE_SEARCH_STEP).
-
-    The spacing (3.142) is derived for a wall alongside the path, where every time in a
-    window is as good as another. Passing an obstacle's corner, or right after a transition
-    has widened the distribution, the risk peaks for a second or two, and a grid of fixed
-    phase samples it wherever it happens to fall: predicted/measured 0.49 on
-    islands_current's robust plan, whose stern swings past the lower island's corner
-    between two grid times, 0.90 with the gate at the closest approach
-    (benchmarks/collision_vs_montecarlo.py). One gate per window keeps the density of
-    (3.142).
-    """
-    edges = gate_windows(start, m.duration, dt_obs)
-    if not obstacles.polygons:
-        return edges[:-1]
-    times = []
-    for lo, hi in itertools.pairwise(edges):
-        tau = np.arange(lo, hi - 1e-9, GATE_SEARCH_STEP)
-        clearance = shapely.distance(footprint.hulls(m.reference(tau)), obstacles.union)
-        times.append(float(tau[np.argmin(clearance)]))
-    return np.array(times)
-
-
-GATE_SEARCH_STEP = 0.25
-"""Spacing (s) of the nominal poses among which each window's gate time is chosen."""
+def window_samples(edges: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """Sample times every ``step`` from each window's start (the prediction's sample points
+    within the windows ``edges``) and each sample's window index."""
+    taus = [np.arange(lo, hi - 1e-9, step) for lo, hi in itertools.pairwise(edges)]
+    return np.concatenate(taus), np.concatenate([np.full(len(t), i) for i, t in enumerate(taus)])
 
 
 @dataclass
 class ObstacleGates:
     """The gates of Algorithm 7 on one maneuver, as a ``predict_leg`` hook (steps 5-13).
 
-    At each gate time the hull is placed at the predicted mean pose. Each obstacle within
-    reach is gated once for every hull point that may come nearest to it
-    (``hull_constraints``); ``gate_update`` cuts the distribution at each in turn, as
-    Algorithm 7 does obstacle by obstacle. ``log_clear`` accumulates log prod
-    (1 - P_hit,j,k) of (3.144).
+    Each window of ``gate_windows`` gets one gate. The spacing (3.142) is derived for a wall
+    alongside the path, where any time in a window is as good as another; passing an
+    obstacle's corner, or right after a transition has widened the distribution, the risk
+    peaks for a second or two, and a grid of fixed phase samples it wherever it happens to
+    fall (predicted/measured 0.55 on islands_current's robust plan, whose stern swings
+    past the lower island's corner between two grid times; 0.83 on wall_backout's, whose
+    heading spread jumps at the turn's end). So at every sample the hook evaluates the
+    probability of a hit there, and gates at the first sample where it falls (just past
+    the window's peak), or at the window's last sample: 1.01 and 1.00 on those plans
+    (benchmarks/collision_vs_montecarlo.py).
+
+    At a gate the hull is placed at the predicted mean pose. Each obstacle within reach is
+    gated once for every hull point that may come nearest to it (``hull_constraints``);
+    ``gate_update`` cuts the distribution at each in turn, as Algorithm 7 does obstacle by
+    obstacle. ``log_clear`` accumulates log prod (1 - P_hit,j,k) of (3.144).
     """
 
     maneuver: Maneuver
     obstacles: ObstacleMap
     footprint: Footprint
-    times: np.ndarray
+    taus: np.ndarray
+    window: np.ndarray
     log_clear: float = 0.0
+    _gated: int = -1
+    _last_risk: float = -1.0
 
     def __call__(self, tau: float, mean: np.ndarray, cov: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
-        if not self.obstacles.polygons or not np.any(np.abs(self.times - tau) < 1e-9):
+        j = int(np.argmin(np.abs(self.taus - tau)))
+        w = int(self.window[j])
+        if not self.obstacles.polygons or self._gated == w:
             return mean, cov
+        if j == 0 or self.window[j - 1] != w:
+            self._last_risk = -1.0
         h, limit = hull_constraints(self.maneuver.reference(tau), mean, cov, self.obstacles,
                                     self.footprint)
+        V = np.einsum("ni,ij,nj->n", h, cov, h)
+        z = (limit - h @ mean) / np.sqrt(np.maximum(V, MIN_GATE_VARIANCE))
+        risk = float(-np.expm1(np.sum(log_ndtr(z)))) if len(limit) else 0.0
+        last = j + 1 == len(self.taus) or self.window[j + 1] != w
+        if not (risk < self._last_risk or last):
+            self._last_risk = risk
+            return mean, cov
+        self._gated = w
         for k in range(len(limit)):
             p, mean, cov = gate_update(mean, cov, h[k], float(limit[k]))
             self.log_clear += math.log(max(p, 1e-300))
@@ -346,12 +349,10 @@ def leg_with_gates(
     max_step: float = 0.5,
     linearize: str = "mean",
 ) -> tuple[LegPrediction, float]:
-    """One maneuver of Algorithm 7: the leg's prediction and log P(no hit on this leg).
-
-    ``linearize`` is ``predict_leg``'s."""
-    times = gate_times(m, start_time, dt_obs, obstacles, footprint)
-    taus = np.unique(np.concatenate([[0.0], times]))
-    gates = ObstacleGates(m, obstacles, footprint, times)
+    """One maneuver of Algorithm 7: the leg's prediction, sampled every ``max_step`` within
+    each gate window, and log P(no hit on this leg). ``linearize`` is ``predict_leg``'s."""
+    taus, window = window_samples(gate_windows(start_time, m.duration, dt_obs), max_step)
+    gates = ObstacleGates(m, obstacles, footprint, taus, window)
     leg = predict_leg(m, dyn, prev_nu, mean, cov, taus, f_global=f_global, max_step=max_step,
                       gate=gates, linearize=linearize)
     return leg, gates.log_clear

@@ -10,14 +10,15 @@ from shapely.geometry import Polygon
 
 from algorithms.collision import (
     CollisionError,
+    ObstacleGates,
     absorption_rate,
-    gate_times,
     gate_update,
     gate_windows,
     hull_constraints,
     optimal_sample_time,
     survival_probability,
     truncated_moments,
+    window_samples,
 )
 from algorithms.error_stats import ALONG, CROSS
 from algorithms.maneuvers import Maneuver
@@ -101,16 +102,24 @@ def test_the_plan_time_grid_cuts_each_leg_into_gate_windows():
     assert gate_windows(5.0, 0.5, 2.0) == pytest.approx([0.0, 0.5])
 
 
-def test_each_window_gates_where_the_hull_passes_closest():
-    # Driving along +X at 0.15 m/s past a post at X = 1.5 m, 0.3 m to port: one window
-    # spans the whole leg, and its gate is where the hull is abreast of the post.
-    post = ObstacleMap((Polygon([(1.45, 0.4), (1.55, 0.4), (1.55, 0.5), (1.45, 0.5)]),))
+def test_each_window_gates_once_just_past_its_peak_risk():
+    # Driving along +X at 0.15 m/s past a post 0.2 m off the hull's port side at X = 1.5 m,
+    # with a fixed error distribution: the risk peaks abreast of the post (bow passing it
+    # from tau = 5.8 s, stern by 14.2 s), so the single window's one gate falls in between.
+    post = ObstacleMap((Polygon([(1.45, 0.325), (1.55, 0.325), (1.55, 0.4), (1.45, 0.4)]),))
     leg = Maneuver("b", np.array([0.15, 0.0, 0.0]), np.zeros(3), 20.0, np.zeros(3))
-    times = gate_times(leg, 0.0, 30.0, post, Footprint())
-    assert len(times) == 1 and 1.5 - 0.625 <= 0.15 * times[0] <= 1.5 + 0.625
-    # Without obstacles the gates sit at the window starts.
-    assert gate_times(leg, 1.0, 3.0, ObstacleMap(()), Footprint()) == pytest.approx(
-        gate_windows(1.0, 20.0, 3.0)[:-1])
+    taus, window = window_samples(gate_windows(0.0, 20.0, 30.0), 0.5)
+    gates = ObstacleGates(leg, post, Footprint(), taus, window)
+    cov = np.diag([1e-4, 1e-4, 1e-4, 1e-3, 4e-3, 0.01])
+    changed = [tau for tau in taus if not np.array_equal(gates(tau, np.zeros(6), cov)[1], cov)]
+    assert len(changed) == 1 and 5.8 < changed[0] < 14.2
+    assert 0.0 < -gates.log_clear < 0.1
+    # Two windows, two gates; nothing near, nothing cut.
+    taus, window = window_samples(gate_windows(0.0, 20.0, 10.0), 0.5)
+    assert set(window) == {0, 1} and taus[window == 1][0] == pytest.approx(10.0)
+    far = ObstacleGates(leg, ObstacleMap((Polygon([(0, 5), (1, 5), (1, 6)]),)), Footprint(),
+                        taus, window)
+    assert all(far(tau, np.zeros(6), cov)[1] is cov for tau in taus) and far.log_clear == 0.0
 
 
 def test_a_wall_alongside_is_gated_at_both_ends_of_the_hull():
