@@ -225,9 +225,9 @@ class ObstacleGates:
     fall (predicted/measured 0.55 on islands_current's robust plan, whose stern swings
     past the lower island's corner between two grid times; 0.83 on wall_backout's, whose
     heading spread jumps at the turn's end). So at every sample the hook evaluates the
-    probability of a hit there, and gates at the first sample where it falls (just past
-    the window's peak), or at the window's last sample: 1.01 and 1.00 on those plans
-    (benchmarks/collision_vs_montecarlo.py).
+    probability of a hit there (cheaply, ``_risk``), and gates at the first sample where
+    it falls (just past the window's peak), or at the window's last sample: 1.01 and 1.00
+    on those plans (benchmarks/collision_vs_montecarlo.py).
 
     At a gate the hull is placed at the predicted mean pose. Each obstacle within reach is
     gated once for every hull point that may come nearest to it (``hull_constraints``);
@@ -243,6 +243,7 @@ class ObstacleGates:
     log_clear: float = 0.0
     _gated: int = -1
     _last_risk: float = -1.0
+    _nominal: tuple[np.ndarray, np.ndarray] | None = None
 
     def __call__(self, tau: float, mean: np.ndarray, cov: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
@@ -252,20 +253,53 @@ class ObstacleGates:
             return mean, cov
         if j == 0 or self.window[j - 1] != w:
             self._last_risk = -1.0
+        last = j + 1 == len(self.taus) or self.window[j + 1] != w
+        if not last:
+            risk = self._risk(j, mean, cov)
+            if not risk < self._last_risk:
+                self._last_risk = risk
+                return mean, cov
+        self._gated = w
         h, limit = hull_constraints(self.maneuver.reference(tau), mean, cov, self.obstacles,
                                     self.footprint)
-        V = np.einsum("ni,ij,nj->n", h, cov, h)
-        z = (limit - h @ mean) / np.sqrt(np.maximum(V, MIN_GATE_VARIANCE))
-        risk = float(-np.expm1(np.sum(log_ndtr(z)))) if len(limit) else 0.0
-        last = j + 1 == len(self.taus) or self.window[j + 1] != w
-        if not (risk < self._last_risk or last):
-            self._last_risk = risk
-            return mean, cov
-        self._gated = w
         for k in range(len(limit)):
             p, mean, cov = gate_update(mean, cov, h[k], float(limit[k]))
             self.log_clear += math.log(max(p, 1e-300))
         return mean, cov
+
+    def _risk(self, j: int, mean: np.ndarray, cov: np.ndarray) -> float:
+        """The largest single-constraint hit probability at sample j, from the constraints
+        at the nominal pose (``nominal_constraints``, once per leg): to find the peak."""
+        if self._nominal is None:
+            self._nominal = nominal_constraints(self.maneuver, self.taus, self.obstacles,
+                                                self.footprint)
+        h, d = self._nominal[0][j], self._nominal[1][j]
+        V = np.einsum("ni,ij,nj->n", h, cov, h)
+        z = (d - h @ mean) / np.sqrt(np.maximum(V, MIN_GATE_VARIANCE))
+        return float(ndtr(-z.min()))
+
+
+def nominal_constraints(
+    m: Maneuver, taus: np.ndarray, obstacles: ObstacleMap, footprint: Footprint
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gate outputs h (S, R, 6) and distances d (S, R) of the hull's nearest point and its
+    corners to every obstacle (R = 5 k) at the nominal poses of m at ``taus``: the
+    constraints of ``hull_constraints`` linearised at the reference, h . e0 >= d, for
+    all samples in one vectorised geometry query."""
+    poses = m.reference(taus)
+    S, k = len(poses), len(obstacles.polygons)
+    corners = footprint.corners(poses)
+    dist, direction, point = obstacles.nearest_points(np.concatenate(
+        [footprint.hulls(poses), shapely.points(corners.reshape(-1, 2))]))
+    d = np.concatenate([dist[:S], dist[S:].reshape(S, 4 * k)], axis=1)
+    u = np.concatenate([direction[:S], direction[S:].reshape(S, 4 * k, 2)], axis=1)
+    arm = np.concatenate([point[:S], point[S:].reshape(S, 4 * k, 2)], axis=1) - poses[:, None, :2]
+    c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
+    h = np.zeros((S, 5 * k, 6))
+    h[..., ALONG] = c * u[..., 0] + s * u[..., 1]
+    h[..., CROSS] = -s * u[..., 0] + c * u[..., 1]
+    h[..., HEADING] = u[..., 1] * arm[..., 0] - u[..., 0] * arm[..., 1]
+    return h, d
 
 
 def hull_constraints(
