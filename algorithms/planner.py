@@ -7,8 +7,11 @@ waypoint, the alignment trim and the straight leg to it (3.4.2). A child whose n
 touches an obstacle is discarded; otherwise only its new legs are predicted (Algorithm 5
 with the gates of Algorithm 7, ``algorithms.collision.leg_with_gates``), and its cost is the
 expected time to success g = T / (1 - Phit) (3.148) with T discounted by cw on waypoint legs
-(3.146). f = g + h with the visibility-graph heuristic of 3.8.2. The time-only mode uses
-g = T and skips the prediction.
+(3.146). f = (T + h) / (1 - Phit) with the visibility-graph heuristic h of 3.8.2, a lower
+bound of the final cost at least as tight as g + h. Children are evaluated lazily, when
+they reach the front of the queue (``plan``); the per-trim dynamics and their propagator
+caches are built once per planning call (``_Search``). The time-only mode uses g = T and
+skips the prediction.
 """
 
 from __future__ import annotations

@@ -104,6 +104,8 @@ def test_narrow_passage_robust_plan_is_longer_and_safer():
     sc = load_scenario("scenarios/narrow_passage.toml")
     fast = plan(PlanningProblem.from_scenario(sc), time_only=True)
     assert fast.p_hit > 0.5  # straight through the gap
+    safe = plan(PlanningProblem.from_scenario(sc))
+    assert safe.duration > fast.duration and safe.p_hit < fast.p_hit / 10
 
 
 @pytest.mark.parametrize(
