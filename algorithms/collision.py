@@ -222,12 +222,16 @@ class ObstacleGates:
     alongside the path, where any time in a window is as good as another; passing an
     obstacle's corner, or right after a transition has widened the distribution, the risk
     peaks for a second or two, and a grid of fixed phase samples it wherever it happens to
-    fall (predicted/measured 0.55 on islands_current's robust plan, whose stern swings
-    past the lower island's corner between two grid times; 0.83 on wall_backout's, whose
-    heading spread jumps at the turn's end). So at every sample the hook evaluates the
-    probability of a hit there (cheaply, ``_risk``), and gates at the first sample where
-    it falls (just past the window's peak), or at the window's last sample: 1.01 and 1.00
-    on those plans (benchmarks/collision_vs_montecarlo.py).
+    fall: predicted/measured 0.55 on the plan ec5b5b5b5a5b5aw(7,0) of islands_current,
+    whose stern swings past the lower island's corner between two grid times, 0.64 on
+    wall_backout's first robust plan, whose heading spread jumps at a turn's end. So at
+    every sample the hook estimates the probability of a hit there (``_risk``) and gates
+    at the first sample where it falls (just past the window's peak), or at the window's
+    last sample: 1.24 and 1.32 on those two plans, 0.92-1.08 on every scenario's chosen
+    plans (benchmarks/collision_vs_montecarlo.py). The linearised geometry is least
+    accurate at such a peak (a hull corner sweeping past an obstacle's vertex), so the
+    result depends on where the samples fall: with 0.25 s samples and steps the islands
+    plan gives 1.57.
 
     At a gate the hull is placed at the predicted mean pose. Each obstacle within reach is
     gated once for every hull point that may come nearest to it (``hull_constraints``);
