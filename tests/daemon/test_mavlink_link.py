@@ -88,8 +88,8 @@ async def test_mavsdk_sees_position_heading_and_uploads_a_mission() -> None:
             system = await asyncio.wait_for(sdk.first_autopilot(10.0), 15.0)
             assert system is not None
             telemetry = TelemetryAsync(system)
-            heading = await anext(telemetry.subscribe_heading())
-            ned = await anext(telemetry.subscribe_position_velocity_ned())
+            heading = await asyncio.wait_for(anext(telemetry.subscribe_heading()), 10)
+            ned = await asyncio.wait_for(anext(telemetry.subscribe_position_velocity_ned()), 10)
             X, Y, psi = boat.pose
             assert heading.heading_deg == pytest.approx(math.degrees(-psi) % 360.0, abs=0.02)
             assert ned.position.north_m == pytest.approx(X, abs=1e-3)
