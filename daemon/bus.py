@@ -32,6 +32,14 @@ class Clock(Protocol):
     async def sleep_until(self, deadline_ns: int) -> None: ...
 
 
+SPIN_NS = 1_500_000
+"""The last stretch before a deadline that ``MonotonicClock.sleep_until`` spins through.
+
+The event loop's timers wake up to a millisecond late (epoll's timeout resolution), which
+alone is a p50 lateness of about 0.8 ms; sleeping to 1.5 ms short and spinning the rest
+puts the control loop on its deadline, for at most 1.5 ms of one core per period."""
+
+
 class MonotonicClock:
     """The real clock: ``time.monotonic_ns`` and the event loop's timers."""
 
@@ -40,10 +48,13 @@ class MonotonicClock:
         return time.monotonic_ns()
 
     async def sleep_until(self, deadline_ns: int) -> None:
-        """Sleep until the monotonic clock reaches ``deadline_ns`` (returns at once if past)."""
-        delay = (deadline_ns - time.monotonic_ns()) / 1e9
+        """Sleep until the monotonic clock reaches ``deadline_ns`` (returns at once if past):
+        on the loop's timers to SPIN_NS short of it, then spinning."""
+        delay = (deadline_ns - SPIN_NS - time.monotonic_ns()) / 1e9
         if delay > 0:
             await asyncio.sleep(delay)
+        while time.monotonic_ns() < deadline_ns:
+            pass
 
 
 @dataclass(frozen=True)
