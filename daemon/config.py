@@ -17,6 +17,10 @@ from typing import Any
 from algorithms.model import PARAM_INDEX, ModelError, VesselModel, load_vessel
 from algorithms.scenario import Scenario, ScenarioError, load_scenario
 from daemon.errors import UserError
+from daemon.mavlink_link import MavlinkConfig, SigningKeyError, load_signing_key
+from daemon.mavlink_streams import DEFAULT_RATES_HZ, Origin
+from daemon.parameters import SPECS
+from daemon.zenoh_link import ZenohConfig, ZenohConfigError, session_config
 from drivers.actuators import ActuatorCalibration
 from drivers.positioning import Baseline, grammar
 from drivers.rc import RcConfig, SwitchThresholds
@@ -28,6 +32,8 @@ FAILSAFES = ("rc_lost", "positioning_stale", "compass_stale", "covariance", "pla
 ACTIONS = ("hold", "continue")
 """What a failsafe does: go to HOLD, or only report (``continue``)."""
 SWITCH_MODES = ("MANUAL", "HOLD", "AUTO")
+MAVLINK_URL_KINDS = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
+"""pymavlink connection kinds accepted in mavlink.url (a serial port is a device path)."""
 
 
 class ConfigError(UserError):
@@ -97,6 +103,10 @@ class DaemonConfig:
     state_dir: Path
     log_dir: Path
     health_period_s: float = 1.0
+    mavlink: MavlinkConfig | None = None
+    """The MAVLink link, or None when ``[mavlink] enabled = false``."""
+    zenoh: ZenohConfig | None = None
+    """The zenoh link, or None when ``[zenoh] enabled = false``."""
 
 
 class _Table:
@@ -160,6 +170,22 @@ class _Table:
             return default or ""
         return value
 
+    def boolean(self, key: str, default: bool) -> bool:
+        self.used.add(key)
+        value = self.data.get(key, default)
+        if not isinstance(value, bool):
+            self._problem(key, value, "true or false")
+            return default
+        return value
+
+    def strings(self, key: str, default: tuple[str, ...]) -> tuple[str, ...]:
+        self.used.add(key)
+        value = self.data.get(key, list(default))
+        if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+            self._problem(key, value, "a list of strings")
+            return default
+        return tuple(value)
+
     def points(self, key: str, default: tuple, count: int) -> tuple:
         self.used.add(key)
         value = self.data.get(key, default)
@@ -175,6 +201,12 @@ class _Table:
     def finish(self) -> None:
         for key in sorted(set(self.data) - self.used):
             self._problem(key, self.data[key], "no such key")
+
+
+def _bounds(parameter: str) -> tuple[float, float]:
+    """A config key that seeds a parameter has that parameter's bounds."""
+    spec = SPECS[parameter]
+    return spec.low, spec.high
 
 
 def _resolve(base: Path, text: str) -> Path:
@@ -212,7 +244,7 @@ def _rc(t: _Table) -> RcSettings:
     low = t.number("switch_low_middle_us", 1333.0, 800.0, 2200.0)
     high = t.number("switch_middle_high_us", 1667.0, 800.0, 2200.0)
     hyst = t.number("switch_hysteresis_us", 40.0, 0.0, 200.0)
-    timeout = t.number("timeout_s", 0.25, 0.0, 10.0, lo_open=True)
+    timeout = t.number("timeout_s", 0.25, *_bounds("FS_RC_TMO"))
     arm_hold = t.number("arm_hold_s", 1.0, 0.0, 10.0, lo_open=True)
     modes_t = t.table("modes")
     modes = {pos: modes_t.string(pos, d, SWITCH_MODES)
@@ -247,6 +279,75 @@ def _actuators(t: _Table, vessel: VesselModel | None) -> ActuatorSettings:
     return ActuatorSettings(backend, calibration, sysfs_root, chip, port, period, timeout)
 
 
+def _mavlink_url_ok(url: str) -> bool:
+    if url.startswith("/"):
+        return True
+    kind, _, address = url.partition(":")
+    host, _, port = address.rpartition(":")
+    return (kind in MAVLINK_URL_KINDS and bool(host) and port.isdigit()
+            and 0 < int(port) < 65536)
+
+
+def _mavlink(t: _Table, base: Path) -> MavlinkConfig | None:
+    enabled = t.boolean("enabled", False)
+    url = t.string("url", MavlinkConfig.url)
+    if not _mavlink_url_ok(url):
+        t._problem("url", url, "udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, "
+                   "tcpin:HOST:PORT or a serial device path such as /dev/ttyUSB0")
+    baud = t.integer("baud", MavlinkConfig.baud, 1200, 4_000_000)
+    system_id = t.integer("system_id", MavlinkConfig.system_id, 1, 255)
+    rates_t = t.table("rates_hz")
+    rates = {name: rates_t.number(name, rate, 0.0, 100.0)
+             for name, rate in DEFAULT_RATES_HZ.items()}
+    rates_t.finish()
+    key_file = None
+    if "signing_key_file" in t.data:
+        key_file = _resolve(base, t.string("signing_key_file", ""))
+        if enabled:
+            try:
+                load_signing_key(key_file)
+            except SigningKeyError as exc:
+                t.problems.append(f"{t.where}: {t._key('signing_key_file')} ({exc})")
+    else:
+        t.used.add("signing_key_file")
+    origin = None
+    if "origin" in t.data:
+        o = t.table("origin")
+        origin = Origin(o.number("lat_deg", None, -90.0, 90.0),
+                        o.number("lon_deg", None, -180.0, 180.0))
+        o.finish()
+    else:
+        t.used.add("origin")
+    if not enabled:
+        return None
+    return MavlinkConfig(url=url, baud=baud, system_id=system_id, rates_hz=rates,
+                         signing_key_file=key_file, origin=origin)
+
+
+def _zenoh(t: _Table) -> ZenohConfig | None:
+    enabled = t.boolean("enabled", False)
+    vehicle_id = t.string("vehicle_id", ZenohConfig.vehicle_id)
+    if any(c in vehicle_id for c in "/*$?# "):
+        t._problem("vehicle_id", vehicle_id, "a name without / * $ ? # or spaces")
+        vehicle_id = ZenohConfig.vehicle_id
+    mode = t.string("mode", "peer", ("peer", "client"))
+    listen = t.strings("listen", ZenohConfig.listen)
+    connect = t.strings("connect", ())
+    scouting = t.boolean("multicast_scouting", False)
+    for key, endpoints in (("listen", listen), ("connect", connect)):
+        for endpoint in endpoints:
+            try:
+                session_config(mode, (endpoint,), (), scouting)
+            except ZenohConfigError:
+                t._problem(key, endpoint, "endpoints <protocol>/<address>, e.g. "
+                           "tcp/127.0.0.1:7447")
+    if mode == "client" and not connect:
+        t._problem("connect", [], "a router's endpoint in client mode")
+    if not enabled:
+        return None
+    return ZenohConfig(vehicle_id, mode, listen, connect, scouting)
+
+
 def config_from_dict(data: dict, path: Path) -> DaemonConfig:
     """Validate parsed config data; relative paths are resolved against the file's folder."""
     where, base, problems = str(path), path.parent, []
@@ -260,7 +361,7 @@ def config_from_dict(data: dict, path: Path) -> DaemonConfig:
     c = top.table("compass")
     compass = CompassConfig(
         c.string("port", None), c.number("heading_sigma_deg", 1.0, 0.0, 45.0, lo_open=True),
-        c.number("stale_s", 1.0, 0.0, 60.0, lo_open=True),
+        c.number("stale_s", 1.0, *_bounds("FS_CMP_TMO")),
         HeadingFrame(c.number("mounting_offset_deg", 0.0, -360.0, 360.0),
                      c.number("declination_deg", 0.0, -180.0, 180.0),
                      c.number("x_axis_bearing_deg", 0.0, -360.0, 360.0)))
@@ -284,7 +385,7 @@ def config_from_dict(data: dict, path: Path) -> DaemonConfig:
         problems.append(f"{where}: positioning ({exc})")
         baseline = Baseline()
     positioning = PositioningConfig(p_port, baseline, g,
-                                    p.number("stale_s", 3.0, 0.0, 60.0, lo_open=True))
+                                    p.number("stale_s", 3.0, *_bounds("FS_POS_TMO")))
     p.finish()
 
     r = top.table("rc")
@@ -322,12 +423,19 @@ def config_from_dict(data: dict, path: Path) -> DaemonConfig:
     log_dir = _resolve(base, paths.string("log_dir", "/var/log/usv"))
     paths.finish()
     health_period = top.number("health_period_s", 1.0, 0.1, 60.0)
+    m = top.table("mavlink")
+    mavlink = _mavlink(m, base)
+    m.finish()
+    z = top.table("zenoh")
+    zenoh = _zenoh(z)
+    z.finish()
     top.finish()
     if problems:
         raise ConfigError("\n".join(problems))
     assert vessel is not None
     return DaemonConfig(path, vessel, mission, rate, compass, positioning, rc, actuators,
-                        failsafe, prior_std, learning_rate, state_dir, log_dir, health_period)
+                        failsafe, prior_std, learning_rate, state_dir, log_dir, health_period,
+                        mavlink, zenoh)
 
 
 def load_config(path: str | Path) -> DaemonConfig:

@@ -32,3 +32,46 @@ def test_every_problem_is_reported_at_once(tmp_path):
     assert any("control.rate_hz = 500" in line for line in lines)
     assert any("rc.protocol" in line and "pwm" in line for line in lines)
     assert any("compass.stale_s" in line for line in lines)
+
+
+def _enabled(tmp_path, *replacements: tuple[str, str]) -> Path:
+    text = EXAMPLE.read_text().replace("enabled = false", "enabled = true")
+    for old, new in replacements:
+        assert old in text
+        text = text.replace(old, new)
+    path = tmp_path / "usv.toml"
+    path.write_text(text)
+    return path
+
+
+def test_telemetry_is_off_by_default_and_enabled_links_get_their_documented_settings(tmp_path):
+    cfg = load_config(EXAMPLE)
+    assert cfg.mavlink is None and cfg.zenoh is None
+    cfg = load_config(_enabled(tmp_path))
+    assert cfg.mavlink.url == "udpout:127.0.0.1:14550" and cfg.mavlink.system_id == 1
+    assert cfg.mavlink.rates_hz["ATTITUDE"] == 10.0 and cfg.mavlink.origin is None
+    assert cfg.mavlink.signing_key_file is None
+    assert cfg.zenoh.vehicle_id == "usv1" and cfg.zenoh.listen == ("tcp/127.0.0.1:7447",)
+    assert cfg.zenoh.connect == () and cfg.zenoh.multicast_scouting is False
+
+
+def test_telemetry_problems_are_one_line_each(tmp_path):
+    key = tmp_path / "mavlink.key"
+    key.write_bytes(bytes(32))
+    key.chmod(0o644)
+    path = _enabled(
+        tmp_path, ("# signing_key_file = \"/etc/usv/mavlink.key\"", f'signing_key_file = "{key}"'),
+        ("system_id = 1 ", "system_id = 300 "), ('vehicle_id = "usv1"', 'vehicle_id = "usv/1"'),
+        ('url = "udpout:127.0.0.1:14550"', 'url = "udp:14550"'),
+        ('listen = ["tcp/127.0.0.1:7447"]', 'listen = ["7447"]'),
+        ("ATTITUDE = 10.0", "ATTITUDE = 500.0"))
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    lines = str(info.value).splitlines()
+    assert len(lines) == 6, lines
+    assert any("mavlink.url = 'udp:14550'" in line for line in lines)
+    assert any("mavlink.system_id = 300" in line for line in lines)
+    assert any("mavlink.rates_hz.ATTITUDE = 500" in line for line in lines)
+    assert any("mavlink.signing_key_file" in line and "chmod 600" in line for line in lines)
+    assert any("zenoh.vehicle_id = 'usv/1'" in line for line in lines)
+    assert any("zenoh.listen = '7447'" in line for line in lines)
