@@ -6,6 +6,11 @@ in ``parameters.json`` under the state directory, written atomically (temporary 
 fsync, rename, directory fsync), so a power cut leaves the old or the new file. A missing
 or damaged file gives the defaults and one warning line.
 
+A parameter that a config key also sets (a failsafe timeout, the mission's speeds, the
+vessel's LQR weights) takes that value as its default; the file holds only the values a
+ground station set, so they win over the config and a config change still applies to the
+others.
+
 The daemon reads values with ``store[name]`` when it needs them (planning, controller
 design, failsafe checks); ground stations change them through ``SetParameter`` commands
 (``daemon.vehicle_commands``), and the link writes the accepted value with ``store.set``.
@@ -18,6 +23,7 @@ import logging
 import math
 import os
 import tempfile
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -84,11 +90,18 @@ SPECS: dict[str, ParameterSpec] = {spec.name: spec for spec in PARAMETERS}
 
 
 class ParameterStore:
-    """The current values, persisted under ``state_dir`` (None keeps them in memory)."""
+    """The current values, persisted under ``state_dir`` (None keeps them in memory).
 
-    def __init__(self, state_dir: Path | None) -> None:
+    ``defaults`` replaces some specs' defaults (ParameterError if one is out of bounds).
+    """
+
+    def __init__(self, state_dir: Path | None,
+                 defaults: Mapping[str, float] | None = None) -> None:
         self.path = None if state_dir is None else Path(state_dir) / PARAMETERS_FILE
         self._values = {spec.name: spec.default for spec in PARAMETERS}
+        for name, value in (defaults or {}).items():
+            self._values[name] = self.check(name, value)
+        self._set: set[str] = set()
         if self.path is not None:
             self._load()
 
@@ -114,6 +127,7 @@ class ParameterStore:
         """Check, store and persist one value; returns the stored value."""
         value = self.check(name, value)
         self._values[name] = value
+        self._set.add(name)
         if self.path is not None:
             self._save()
         return value
@@ -133,14 +147,15 @@ class ParameterStore:
         for name, value in dict(data.get("values", {})).items():
             try:
                 self._values[name] = self.check(name, float(value))
+                self._set.add(name)
             except (ParameterError, TypeError, ValueError) as exc:
                 log.warning("%s: %s; keeping the default", self.path, exc)
 
     def _save(self) -> None:
         assert self.path is not None
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        text = json.dumps({"format": FORMAT, "version": VERSION, "values": self._values},
-                          indent=1)
+        values = {name: self._values[name] for name in self._values if name in self._set}
+        text = json.dumps({"format": FORMAT, "version": VERSION, "values": values}, indent=1)
         fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=".parameters.", suffix=".tmp")
         try:
             with os.fdopen(fd, "w", encoding="utf-8") as f:
