@@ -7,11 +7,12 @@ the RC and the sensors' ages, lets ``daemon.modes`` decide the mode, and then:
 
 * MANUAL: throttle and azimuth from the sticks;
 * HOLD: zero throttle, azimuth held;
-* AUTO: on entering, a PlanRequest from the current pose; once the plan arrives, the plan
-  executor (maneuver, reference, termination criteria of 3.6.6), the shared control law
-  (3.40) and the allocation of (tau_x, tau_y) to signed thrust and an azimuth nearest the
-  current one, saturated and slewed at the servo's rate. Poses, the applied thrust and
-  times are collected per maneuver and handed to the learner when the maneuver ends;
+* AUTO: on entering (or on :meth:`ControlLoop.replan`), a PlanRequest from the current
+  pose; once the plan arrives, the plan executor (maneuver, reference, termination
+  criteria of 3.6.6), the shared control law (3.40) and the allocation of (tau_x, tau_y)
+  to signed thrust and an azimuth nearest the current one, saturated and slewed at the
+  servo's rate. Poses, the applied thrust and times are collected per maneuver and handed
+  to the learner when the maneuver ends;
   redesigned controllers replace those of the remaining maneuvers. The end of the plan is
   the end of the mission: MissionResult, then HOLD.
 
@@ -47,6 +48,7 @@ from daemon.messages import (
     VehicleState,
 )
 from daemon.modes import Health, ModeManager
+from daemon.parameters import ParameterStore
 
 TIMING_WINDOW = 600
 """Periods over which lateness percentiles are published (a minute at 10 Hz)."""
@@ -83,8 +85,11 @@ class Execution:
 class ControlLoop:
     """The loop task (see the module docstring)."""
 
-    def __init__(self, bus: Bus, config: DaemonConfig) -> None:
-        self.bus, self.config = bus, config
+    def __init__(self, bus: Bus, config: DaemonConfig,
+                 params: ParameterStore | None = None) -> None:
+        """With ``params`` the compass and positioning failsafe timeouts are FS_CMP_TMO and
+        FS_POS_TMO, read every period."""
+        self.bus, self.config, self.params = bus, config, params
         self.period_ns = round(1e9 / config.control_rate_hz)
         self.vessel: VesselModel = config.vessel
         self.limits = config.vessel.limits
@@ -101,6 +106,7 @@ class ControlLoop:
         self.max_late_ns = 0
         self._last_tick_ns: int | None = None
         self._last_mode: ModeState | None = None
+        self._replan = False
         self._subs = {name: bus[name].subscribe(16) for name in
                       ("plan_ready", "plan_failure", "learner", "controllers", "model")}
 
@@ -133,6 +139,11 @@ class ControlLoop:
             now, self.ticks, self.overruns, self.period_ns / 1e6, float(np.percentile(late, 50)),
             float(np.percentile(late, 99)), self.max_late_ns / 1e6))
 
+    def replan(self) -> None:
+        """Plan again from the current state at the next period (in AUTO; the plan being
+        flown ends there)."""
+        self._replan = True
+
     # --- one period ---------------------------------------------------------------------
 
     def tick(self, now: int) -> None:
@@ -143,10 +154,16 @@ class ControlLoop:
         self._last_tick_ns = now
         was_auto = self.modes.mode is Mode.AUTO
         self._drain()
+        if self.params is not None:
+            self.modes.compass_stale_s = self.params["FS_CMP_TMO"]
+            self.modes.positioning_stale_s = self.params["FS_POS_TMO"]
         rc = self.bus["rc"].latest
         estimate = self._estimate(now)
         decision = self.modes.update(now, rc.value if rc else None, self._health(now))
-        if decision.entered_auto:
+        replan, self._replan = self._replan and decision.mode is Mode.AUTO, False
+        if replan and self.execution is not None:
+            self._end_mission(now, estimate, reason="replaced by a new plan")
+        if decision.entered_auto or replan:
             self._request_plan(now, estimate)
         if was_auto and decision.mode is not Mode.AUTO and self.execution is not None:
             reason = decision.failsafe or "left AUTO"

@@ -41,6 +41,8 @@ from daemon.bus import Bus
 from daemon.handoff import ControllerUpdate, ManeuverData, PlanReady
 from daemon.messages import Event, LearnerStatus, MissionResult, ModelMessage, Severity
 from daemon.model_store import StoredModel, load_model, save_model
+from daemon.parameters import ParameterStore
+from daemon.tuning import tuned_vessel
 
 MIN_SAMPLES = 2
 """Maneuvers with fewer learning samples are not learned from (a short alignment turn)."""
@@ -103,8 +105,10 @@ class LearnerService:
     mission end saved and published."""
 
     def __init__(self, bus: Bus, vessel: VesselModel, prior_std: dict[str, float],
-                 state_dir) -> None:
-        self.bus, self.vessel, self.state_dir = bus, vessel, state_dir
+                 state_dir, params: ParameterStore | None = None) -> None:
+        """With ``params``, each mission's controllers are redesigned with the LQR weights
+        in force when its plan arrived (those its plan was made with)."""
+        self.bus, self.vessel, self.state_dir, self.params = bus, vessel, state_dir, params
         self.stored = load_model(state_dir, a_priori_model(vessel, prior_std))
         self._mission: _Mission | None = None
 
@@ -146,8 +150,9 @@ class LearnerService:
         if isinstance(value, PlanReady):
             free = np.diag(self.stored.cov) > 0
             prior = a_priori(self.stored.beta, self.stored.cov, free)
-            self._mission = _Mission(value.request_id, value.plan,
-                                     start_mission(self.vessel, prior))
+            vessel = self.vessel if self.params is None else tuned_vessel(self.vessel,
+                                                                          self.params)
+            self._mission = _Mission(value.request_id, value.plan, start_mission(vessel, prior))
         elif isinstance(value, ManeuverData):
             m = self._mission
             if m is None or m.request_id != value.request_id:

@@ -33,7 +33,7 @@ from shapely.geometry import LineString, Point, Polygon
 
 from algorithms.error_stats import CROSS, ErrorPrediction, plan_controllers, predict
 from algorithms.maneuvers import Plan, PlanError, PlanItem, build_plan
-from algorithms.model import VesselModel
+from algorithms.model import ModelError, VesselModel
 from algorithms.plan_io import format_plan, plan_to_json
 from algorithms.scenario import Scenario
 from daemon.bus import Bus
@@ -46,6 +46,8 @@ from daemon.messages import (
     PlanRequest,
     Severity,
 )
+from daemon.parameters import ParameterStore
+from daemon.tuning import planning_base, tuned_vessel
 
 log = logging.getLogger(__name__)
 
@@ -61,6 +63,7 @@ class PlanJob:
     request_id: int
     scenario: Scenario
     start: np.ndarray
+    cw: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -162,7 +165,7 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
             planner = None
         if planner is not None:
             problem = planner.PlanningProblem.from_scenario(job.scenario, start=job.start,
-                                                            start_letter="e")
+                                                            start_letter="e", cw=job.cw)
             result = planner.plan(problem)
             plan, pred, p_hit, cost = result.plan, result.prediction, result.p_hit, result.cost
             iterations, name = int(result.iterations), "algorithms.planner"
@@ -229,11 +232,17 @@ def mission_scenario(base: Scenario, mission: Mission, model: VesselModel) -> Sc
 
 
 class PlannerService:
-    """The bus task: PlanRequest in, PlanMessage + PlanReady or PlanFailure out."""
+    """The bus task: PlanRequest in, PlanMessage + PlanReady or PlanFailure out.
+
+    With ``params`` (the daemon's parameter store) every request is planned with the
+    values in force: nominal speeds, trim duration, cw, LQR weights and the FS_PLAN_TMO
+    timeout (``daemon.tuning``), and a mission from a ground station needs no ``base``.
+    """
 
     def __init__(self, bus: Bus, base: Scenario | None, vessel: VesselModel,
-                 timeout_s: float = 60.0) -> None:
+                 timeout_s: float = 60.0, params: ParameterStore | None = None) -> None:
         self.bus, self.base, self.vessel, self.timeout_s = bus, base, vessel, timeout_s
+        self.params = params
         self.worker: PlanWorker | None = None
 
     async def run(self) -> None:
@@ -268,14 +277,21 @@ class PlannerService:
 
     def _job(self, request: PlanRequest) -> PlanJob | str:
         mission = self.bus["mission"].latest
-        if mission is None or self.base is None:
+        if mission is None or (self.base is None and self.params is None):
             return "no mission: set one in the config's 'mission' key or from a ground station"
         model_msg: Any = self.bus["model"].latest
-        model = self.vessel
+        model, base, cw = self.vessel, self.base, 1.0
+        if self.params is not None:
+            try:
+                model = tuned_vessel(model, self.params)
+            except ModelError as exc:
+                return f"LQR weights: {exc}"
+            base, cw = planning_base(base, model, self.params), self.params["PLAN_CW"]
         if model_msg is not None:
             model = model.with_beta(np.array(model_msg.value.beta))
-        scenario = mission_scenario(self.base, mission.value, model)
-        return PlanJob(request.request_id, scenario, np.array(request.start, dtype=float))
+        assert base is not None
+        scenario = mission_scenario(base, mission.value, model)
+        return PlanJob(request.request_id, scenario, np.array(request.start, dtype=float), cw)
 
     async def _solve(self, request: PlanRequest) -> None:
         job = self._job(request)
@@ -284,8 +300,9 @@ class PlannerService:
             return
         assert self.worker is not None
         started = time.monotonic()
+        timeout_s = self.timeout_s if self.params is None else self.params["FS_PLAN_TMO"]
         try:
-            outcome = await asyncio.wait_for(self.worker.solve(job), self.timeout_s)
+            outcome = await asyncio.wait_for(self.worker.solve(job), timeout_s)
         except asyncio.CancelledError:
             self._replace_worker()
             raise
@@ -293,7 +310,7 @@ class PlannerService:
             code = self.worker.process.exitcode
             self._replace_worker()
             what = (f"planner worker died (exit code {code})" if not isinstance(exc, TimeoutError)
-                    else f"planner took longer than {self.timeout_s:g} s")
+                    else f"planner took longer than {timeout_s:g} s")
             self._fail(request.request_id, what)
             return
         if outcome.plan is None:
