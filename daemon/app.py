@@ -8,9 +8,16 @@ safe state.
 
 Start-up: the learned model is loaded, the configured mission published, the tasks
 started; READY=1 goes to systemd once the control loop is ticking, and WATCHDOG=1 at half
-the watchdog period for as long as it keeps ticking. Shutdown (SIGTERM, SIGINT, or the
-``stop`` event): STOPPING=1, the control loop stops, the thruster goes neutral, the other
-tasks stop and the log is flushed last.
+the watchdog period for as long as it keeps ticking.
+
+Ground stations: the MAVLink and zenoh links (when enabled in the config) are supervised
+like every other task, so a link that crashes is reported and reopened (each closes its
+port or zenoh session on every exit path); their commands reach one CommandChannel that
+``daemon.ground_commands`` answers through the control loop's mode manager, the planner
+and the parameter store (``daemon.tuning`` says where each parameter is used).
+
+Shutdown (SIGTERM, SIGINT, or the ``stop`` event): STOPPING=1, the control loop stops,
+the thruster goes neutral, the other tasks stop and the log is flushed last.
 """
 
 from __future__ import annotations
@@ -30,8 +37,10 @@ from daemon.config import DaemonConfig
 from daemon.control_loop import ControlLoop
 from daemon.devices import actuator_task, compass_task, positioning_task, rc_task
 from daemon.estimation import EstimatorTask
+from daemon.ground_commands import GroundCommands
 from daemon.handoff import INTERNAL_TOPICS
 from daemon.learner_service import LearnerService
+from daemon.mavlink_link import MavlinkLink
 from daemon.messages import (
     TOPICS,
     ActuatorCommand,
@@ -43,8 +52,12 @@ from daemon.messages import (
     Obstacle,
     Severity,
 )
+from daemon.parameters import ParameterStore
 from daemon.planner_service import PlannerService
 from daemon.recorder import Recorder, RecorderConfig
+from daemon.tuning import config_defaults
+from daemon.vehicle_commands import CommandChannel
+from daemon.zenoh_link import ZenohLink
 
 log = logging.getLogger("usv")
 BACKOFF_S = (0.5, 10.0)
@@ -152,7 +165,8 @@ async def run_daemon(config: DaemonConfig, bus: Bus | None = None,
             loop.add_signal_handler(sig, stop.set)
     config.state_dir.mkdir(parents=True, exist_ok=True)
     recorder = Recorder(bus, RecorderConfig(config.log_dir))
-    learner = LearnerService(bus, config.vessel, config.prior_std, config.state_dir)
+    params = ParameterStore(config.state_dir, config_defaults(config))
+    learner = LearnerService(bus, config.vessel, config.prior_std, config.state_dir, params)
     if config.mission is not None:
         bus["mission"].publish(scenario_mission(config.mission))
     started = (f"started: model after {learner.stored.missions} missions, logging to "
@@ -163,17 +177,39 @@ async def run_daemon(config: DaemonConfig, bus: Bus | None = None,
     def neutral() -> None:
         bus["actuator"].publish(ActuatorCommand(bus.clock.now_ns(), 0.0, 0.0))
 
-    control = Supervised("control", lambda: ControlLoop(bus, config).run(), neutral)
+    running_loop: list[ControlLoop] = []  # the one running now (a crash replaces it)
+
+    def start_control() -> Awaitable[None]:
+        running_loop[:] = [ControlLoop(bus, config, params)]
+        return running_loop[0].run()
+
+    def control_crashed() -> None:
+        running_loop.clear()
+        neutral()
+
+    commands = CommandChannel()
+    control = Supervised("control", start_control, control_crashed)
     actuators = Supervised("actuators", lambda: actuator_task(bus, config))
     others = [
         Supervised("compass", lambda: compass_task(bus, config)),
         Supervised("positioning", lambda: positioning_task(bus, config)),
         Supervised("rc", lambda: rc_task(bus, config)),
         Supervised("estimator", lambda: EstimatorTask(bus, config).run()),
-        Supervised("planner", PlannerService(bus, config.mission, config.vessel).run),
+        Supervised("planner", PlannerService(bus, config.mission, config.vessel,
+                                             params=params).run),
         Supervised("learner", learner.run),
         Supervised("health", lambda: health_task(bus, config.health_period_s)),
+        Supervised("commands", GroundCommands(
+            bus, commands, params, lambda: running_loop[0] if running_loop else None).run),
     ]
+    if config.mavlink is not None:
+        mavlink = config.mavlink
+        others.append(Supervised("mavlink", lambda: MavlinkLink(bus, mavlink, commands,
+                                                                params).run()))
+    if config.zenoh is not None:
+        zenoh = config.zenoh
+        others.append(Supervised("zenoh", lambda: ZenohLink(bus, zenoh, commands,
+                                                            params).run()))
     async with asyncio.TaskGroup() as group:
         recording = group.create_task(recorder.run())
         logging_events = group.create_task(log_events(bus))

@@ -3,9 +3,10 @@
 MANUAL: the RC sticks drive throttle and azimuth. HOLD: thrust off. AUTO: plan to the
 mission goal and execute. The RC's three-position switch selects the mode (A.5; which
 position is which is configured); a ground station may ask for HOLD or AUTO, and the switch
-wins as soon as it moves, and always in MANUAL. Thrust needs arming: the stick gesture
+wins as soon as it moves, and always in MANUAL (a ground station's mode request is refused
+while it is there). Thrust needs arming: the stick gesture
 "throttle centred, azimuth stick full right for arm_hold_s" in HOLD arms, full left disarms
-(or the ground's Arm command).
+(or the ground's Arm command, refused outside HOLD or with a failsafe in force).
 
 A failsafe (RC lost; positioning stale, compass stale or estimate too uncertain in AUTO;
 planner failure; learner refusal) with action ``hold`` takes the vehicle to HOLD and
@@ -81,9 +82,12 @@ class ModeManager:
             self._latch("mission complete")
 
     def command_arm(self, armed: bool, source: str) -> str | None:
-        """Arm or disarm on request; returns a refusal reason or None."""
+        """Arm or disarm on request; returns a refusal reason or None. Disarming is always
+        allowed; arming only in HOLD with no failsafe in force."""
         if armed and self.mode is not Mode.HOLD:
             return f"arm only in HOLD (mode is {self.mode})"
+        if armed and self.failsafe is not None:
+            return f"failsafe {self.failsafe} in force: clear it with the RC switch first"
         self._set_armed(armed, f"{'armed' if armed else 'disarmed'} by {source}")
         return None
 
@@ -91,6 +95,8 @@ class ModeManager:
         """A ground station's HOLD or AUTO; MANUAL belongs to the RC switch."""
         if mode is Mode.MANUAL:
             return "MANUAL is selected with the RC switch only"
+        if self.mode is Mode.MANUAL:
+            return "the RC switch is in MANUAL, which overrides ground commands"
         if mode is Mode.AUTO and self.failsafe is not None:
             return f"failsafe {self.failsafe} in force: move the RC switch out of AUTO first"
         if mode is Mode.AUTO:

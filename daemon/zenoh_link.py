@@ -20,6 +20,7 @@ hangs interpreter exit. Default network: peer mode on loopback (listening on
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 from collections import deque
@@ -123,10 +124,15 @@ class ZenohLink:
         loop = asyncio.get_running_loop()
         conf = session_config(self.config.mode, self.config.listen, self.config.connect,
                               self.config.multicast_scouting)
+        opening = loop.run_in_executor(None, zenoh.open, conf)
         try:
-            session = await loop.run_in_executor(None, zenoh.open, conf)
+            session = await asyncio.shield(opening)
         except zenoh.ZError as exc:
             raise ZenohConfigError(f"zenoh session did not open: {exc}") from None
+        except asyncio.CancelledError:  # still opening: close it once open, or exit hangs
+            with contextlib.suppress(zenoh.ZError):
+                (await opening).close()
+            raise
         subscriptions = []
         try:
             for name in QUERYABLES:
