@@ -5,7 +5,8 @@
 writing their wire formats into pseudo-terminals from the plant's true pose, an SBUS
 receiver twin carrying the pilot's sticks and switch, and a sysfs PWM tree whose pulses
 (as the real output driver writes them) are the plant's throttle and azimuth.
-:func:`sitl_config` writes a daemon configuration whose ports are those twins.
+:func:`sitl_config` writes a daemon configuration whose ports are those twins, with its
+MAVLink and zenoh links on loopback ports of their own (:class:`SitlTelemetry`).
 :class:`ScaledClock` is the daemon's clock at that speed; the twins' rates are scaled to
 match, so every rate is its real one in simulated time.
 
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import socket
 import tempfile
 import time
 import tomllib
@@ -31,6 +33,7 @@ from algorithms.allocation import applied_force
 from algorithms.model import ActuatorLimits, VesselModel, load_vessel
 from algorithms.scenario import Scenario, load_scenario
 from daemon.bus import Bus
+from daemon.mavlink_streams import Origin
 from daemon.messages import MissionResult, ModelMessage, PlanMessage
 from drivers.actuators import ActuatorCalibration
 from drivers.positioning import Baseline
@@ -47,6 +50,8 @@ POSITIONING_HZ = 1.75
 MISSION_TIMEOUT_S = 400.0
 """Simulated time a mission may take, planning included, before the harness gives up."""
 HEADING_NOISE_DEG = 0.5
+SITL_ORIGIN = Origin(63.43, 10.39)
+"""Latitude and longitude of the SITL tank's origin (for GLOBAL_POSITION_INT)."""
 RANGE_NOISE_M = 0.01
 
 
@@ -118,6 +123,7 @@ class SitlWorld:
         self.pwm = PwmSysfsTwin(self.workdir / "pwm", self.calibration)
         self.t = 0.0
         self.track: list[tuple[float, float, float, float]] = []
+        self.telemetry = SitlTelemetry.free()
 
     async def run(self) -> None:
         """Step the plant and run the twins until cancelled."""
@@ -154,10 +160,35 @@ class SitlWorld:
             await self.clock.sleep(PLANT_DT * 2)
 
 
+@dataclass(frozen=True)
+class SitlTelemetry:
+    """Where a SITL daemon's links talk: MAVLink to a ground station listening on
+    ``udpin:127.0.0.1:<mavlink_port>``, zenoh listening on ``tcp/127.0.0.1:<zenoh_port>``."""
+
+    mavlink_port: int
+    zenoh_port: int
+    vehicle_id: str = "sitl"
+
+    @classmethod
+    def free(cls) -> SitlTelemetry:
+        """Ports nobody uses now, so several SITL daemons run side by side."""
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp, socket.socket() as tcp:
+            udp.bind(("127.0.0.1", 0))
+            tcp.bind(("127.0.0.1", 0))
+            return cls(udp.getsockname()[1], tcp.getsockname()[1])
+
+    @property
+    def zenoh_endpoint(self) -> str:
+        """The daemon's zenoh endpoint (``usv gcs --connect`` it)."""
+        return f"tcp/127.0.0.1:{self.zenoh_port}"
+
+
 def sitl_config(world: SitlWorld, scenario_path: Path, out: Path, *,
                 control_rate_hz: float = 10.0, extra: str = "") -> Path:
-    """Write the daemon's configuration for ``world`` into its work directory."""
+    """Write the daemon's configuration for ``world`` into its work directory; its MAVLink
+    and zenoh links talk on loopback at ``world.telemetry``."""
     a, b = world.baseline.positions
+    tm = world.telemetry
     text = f"""# Written by usv sitl: the daemon's devices are the SITL twins.
 vessel = "{vessel_ref(scenario_path)}"
 mission = "{Path(scenario_path).resolve()}"
@@ -188,6 +219,19 @@ prior_std = {{ b3 = 0.01 }}
 [paths]
 state_dir = "{out / 'state'}"
 log_dir = "{out / 'log'}"
+
+[mavlink]
+enabled = true
+url = "udpout:127.0.0.1:{tm.mavlink_port}"
+
+[mavlink.origin]
+lat_deg = {SITL_ORIGIN.lat_deg}
+lon_deg = {SITL_ORIGIN.lon_deg}
+
+[zenoh]
+enabled = true
+vehicle_id = "{tm.vehicle_id}"
+listen = ["{tm.zenoh_endpoint}"]
 {extra}"""
     path = world.workdir / "usv.toml"
     path.write_text(text, encoding="utf-8")

@@ -104,6 +104,9 @@ async def run_sitl(scenario_path: Path, missions: int, speed: float, rate: float
     """Fly the missions; returns their summaries."""
     async with sitl_daemon(scenario_path, out, speed=speed, rate=rate, seed=seed) as (world,
                                                                                       bus):
+        tm = world.telemetry
+        print(f"MAVLink: a ground station on udpin:127.0.0.1:{tm.mavlink_port}; zenoh: "
+              f"usv gcs --connect {tm.zenoh_endpoint} (vehicle {tm.vehicle_id})", flush=True)
         return await fly(world, bus, missions)
 
 
