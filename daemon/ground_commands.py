@@ -90,8 +90,8 @@ class GroundCommands:
                 if isinstance(command, StartMission) and modes.mode is Mode.AUTO:
                     self._plan(pending, control, replan=True)
                     return
-                refusal = self._auto_refusal(control) or modes.command_mode(
-                    Mode.AUTO, source or "ground")
+                refusal = (modes.mode_refusal(Mode.AUTO) or self._auto_refusal(control)
+                           or modes.command_mode(Mode.AUTO, source or "ground"))
                 if refusal is not None or isinstance(command, SetMode):
                     self._reply(pending, refusal)
                 else:

@@ -91,14 +91,20 @@ class ModeManager:
         self._set_armed(armed, f"{'armed' if armed else 'disarmed'} by {source}")
         return None
 
-    def command_mode(self, mode: Mode, source: str) -> str | None:
-        """A ground station's HOLD or AUTO; MANUAL belongs to the RC switch."""
+    def mode_refusal(self, mode: Mode) -> str | None:
+        """Why a ground station may not select ``mode`` now (None: it may)."""
         if mode is Mode.MANUAL:
             return "MANUAL is selected with the RC switch only"
         if self.mode is Mode.MANUAL:
             return "the RC switch is in MANUAL, which overrides ground commands"
         if mode is Mode.AUTO and self.failsafe is not None:
             return f"failsafe {self.failsafe} in force: move the RC switch out of AUTO first"
+        return None
+
+    def command_mode(self, mode: Mode, source: str) -> str | None:
+        """A ground station's HOLD or AUTO; MANUAL belongs to the RC switch."""
+        if (refusal := self.mode_refusal(mode)) is not None:
+            return refusal
         if mode is Mode.AUTO:
             self.latched = None
         self.ground_mode = mode
