@@ -168,9 +168,16 @@ async def test_every_failsafe_goes_to_hold_with_an_event(tmp_path):
         request_id = bus["plan_ready"].latest.value.request_id
         bad = LearningData(np.full((3, 3), np.nan), np.zeros((3, 2)), np.ones(3), np.zeros(3),
                            np.zeros((3, 3)), np.ones(3))
+        statuses = bus["learner"].subscribe()
         bus["maneuver_data"].publish(ManeuverData(request_id, 0, "c", bad))
         await _until_mode(world, bus, Mode.HOLD, "learner_refusal", timeout=20.0)
-        assert "not finite" in bus["learner"].latest.value.refused
+        # The aborted mission's own maneuver data may be learned right after the refusal,
+        # so look for the refusal among every status published, not only the latest.
+        refusals = []
+        while (status := statuses.get_nowait()) is not None:
+            refusals.append(status.value.refused or "")
+        statuses.close()
+        assert any("not finite" in r for r in refusals), refusals
 
         # after every failsafe, the vehicle still plans and flies
         await _back_to_hold(world, bus)
