@@ -31,12 +31,13 @@ CASES = [
 ]
 
 
-def time_prediction(plan, vessel, repeats: int = 30) -> float:
-    """Median wall time of one prediction, in seconds."""
+def time_prediction(plan, vessel, controllers, repeats: int = 30) -> float:
+    """Median wall time of one prediction with the plan's controllers designed (as the
+    Monte Carlo is given them), in seconds."""
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        predict(plan, vessel)
+        predict(plan, vessel, controllers=controllers)
         times.append(time.perf_counter() - t0)
     return float(np.median(times))
 
@@ -59,7 +60,7 @@ def main(runs: int) -> None:
         pred = predict(plan, vessel)
         thesis = predict(plan, vessel, linearize="reference")
         mc = run_plan(plan, ctrls, vessel, runs=runs, samples=(pred.maneuver, pred.tau), seed=7)
-        t_pred = time_prediction(plan, vessel)
+        t_pred = time_prediction(plan, vessel, ctrls)
         print(f"\n{scenario.name}: {format_plan(plan)} ({plan.duration:.1f} s)")
         report(pred, mc, "prediction")
         report(thesis, mc, "thesis linearisation")
@@ -68,10 +69,8 @@ def main(runs: int) -> None:
         mc_lin = run_plan(plan, ctrls, linear, runs=runs, samples=(pred.maneuver, pred.tau),
                           seed=7)
         report(pred, mc_lin, "vs plant w/o quad drag")
-        print(f"  prediction {1e3 * t_pred:.1f} ms, Monte Carlo {mc.wall_time_s:.1f} s: "
-              f"ratio {mc.wall_time_s / t_pred:,.0f}x (per 40 s of plan: "
-              f"{mc.wall_time_s / t_pred * 40 / plan.duration:,.0f}x... for the same plan the "
-              "ratio is what counts)")
+        print(f"  prediction {1e3 * t_pred:.1f} ms, {runs}-run Monte Carlo {mc.wall_time_s:.1f} s:"
+              f" ratio {mc.wall_time_s / t_pred:,.0f}x")
         real = replace(vessel, limits=load_vessel().limits)
         mc_real = run_plan(plan, ctrls, real, runs=min(runs, 2000),
                            samples=(pred.maneuver, pred.tau), seed=7)
