@@ -14,6 +14,7 @@ uncontrolled). Maneuvers without position feedback use the velocity subsystem on
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,6 +118,20 @@ def check_closed_loop(
             raise ControlError(
                 f"closed loop of maneuver '{letter}' is unstable (pole real part {margin:.3g})"
             )
+
+
+def stability_check(nu_refs: dict[str, np.ndarray]) -> Callable[[VesselModel], str | None]:
+    """The learner's guard for a plan's maneuvers (letter -> nu_r): the one-line reason a
+    candidate model's closed loops fail ``check_closed_loop``, or None when they hold."""
+
+    def check(model: VesselModel) -> str | None:
+        try:
+            check_closed_loop(model, nu_refs)
+        except ControlError as exc:
+            return str(exc)
+        return None
+
+    return check
 
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray:

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from algorithms.control import ControlError, Controller, check_closed_loop
+from algorithms.control import Controller, stability_check
 from algorithms.error_stats import plan_controllers
 from algorithms.learning import (
     Learner,
@@ -59,16 +59,7 @@ def a_priori_model(vessel: VesselModel, prior_std: dict[str, float]) -> StoredMo
 def learn_maneuver(learner: Learner, data: LearningData, plan: Plan,
                    ) -> tuple[Update, tuple[Controller, ...] | None]:
     """One guarded update and, if accepted, the plan's controllers on the new estimate."""
-    nu_refs = {m.letter: m.nu_r for m in plan.maneuvers}
-
-    def check(model: VesselModel) -> str | None:
-        try:
-            check_closed_loop(model, nu_refs)
-        except ControlError as exc:
-            return str(exc)
-        return None
-
-    update = learn(learner, data, check)
+    update = learn(learner, data, stability_check({m.letter: m.nu_r for m in plan.maneuvers}))
     if update.refused is not None:
         return update, None
     model = learner.vessel.with_beta(update.learner.estimate.beta)

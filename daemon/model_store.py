@@ -15,8 +15,6 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,6 +22,7 @@ import numpy as np
 
 from algorithms.learning import CHANNELS
 from algorithms.model import N_PARAMS, PARAM_INDEX, PARAM_NAMES, VesselModel
+from daemon.atomic_file import write_atomically
 
 MODEL_FILE = "learned_model.json"
 FORMAT = "usv-learned-model"
@@ -179,21 +178,7 @@ def save_model(state_dir: Path, model: StoredModel) -> Path:
     path = state_dir / MODEL_FILE
     for stale in state_dir.glob(f".{MODEL_FILE}.*.tmp"):
         stale.unlink(missing_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{MODEL_FILE}.", suffix=".tmp", dir=state_dir)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(_to_json(model))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    dir_fd = os.open(state_dir, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
+    write_atomically(path, _to_json(model))
     return path
 
 

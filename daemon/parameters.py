@@ -21,13 +21,12 @@ from __future__ import annotations
 import json
 import logging
 import math
-import os
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 from algorithms.model import PARAM_NAMES, ControlWeights
+from daemon.atomic_file import write_atomically
 
 PARAMETERS_FILE = "parameters.json"
 FORMAT = "usv-parameters"
@@ -153,21 +152,6 @@ class ParameterStore:
 
     def _save(self) -> None:
         assert self.path is not None
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         values = {name: self._values[name] for name in self._values if name in self._set}
         text = json.dumps({"format": FORMAT, "version": VERSION, "values": values}, indent=1)
-        fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=".parameters.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, self.path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        dir_fd = os.open(self.path.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
+        write_atomically(self.path, text)

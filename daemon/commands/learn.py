@@ -24,13 +24,13 @@ import argparse
 import math
 import re
 import tomllib
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
-from algorithms.control import ControlError, Controller, check_closed_loop
+from algorithms.control import ControlError, Controller, stability_check
 from algorithms.error_stats import plan_controllers
 from algorithms.learning import (
     CHANNEL_MASK,
@@ -42,7 +42,7 @@ from algorithms.learning import (
     learn,
     start_mission,
 )
-from algorithms.maneuvers import Plan, PlanError, PlanItem, build_plan, trim_library
+from algorithms.maneuvers import PlanError, PlanItem, build_plan, trim_library
 from algorithms.model import PARAM_INDEX, PARAM_NAMES, ModelError, VesselModel
 from algorithms.plan_io import read_plan_argument
 from algorithms.scenario import Scenario, ScenarioError, load_scenario
@@ -151,19 +151,6 @@ class MissionRecord:
     refused: tuple[str, ...]
 
 
-def _closed_loop_check(plan: Plan) -> Callable[[VesselModel], str | None]:
-    nu_refs = {m.letter: m.nu_r for m in plan.maneuvers}
-
-    def check(model: VesselModel) -> str | None:
-        try:
-            check_closed_loop(model, nu_refs)
-        except ControlError as exc:
-            return str(exc)
-        return None
-
-    return check
-
-
 def fly_missions(
     scenario: Scenario,
     start_letter: str,
@@ -202,7 +189,7 @@ def fly_missions(
             controllers = plan_controllers(model, plan)
         except (ModelError, PlanError, ControlError) as exc:
             raise UserError(f"mission {mission}: {exc}") from None
-        check = _closed_loop_check(plan)
+        check = stability_check({m.letter: m.nu_r for m in plan.maneuvers})
         state = {"learner": start_mission(vessel, prior)}
         history: list[tuple[np.ndarray, np.ndarray]] = []
         refused: list[str] = []
