@@ -24,25 +24,9 @@ from algorithms.planner import PLANNER_LINEARIZE, PlanningProblem, plan
 from algorithms.scenario import load_scenario
 from sim.collisions import clopper_pearson, hull_contact
 from sim.montecarlo import run_plan
+from sim.system2 import A2, W2, survival
 
-A2 = np.array([[1.04, 1.20, 0.50, 0.85], [-4.18, -4.01, -1.56, -2.66],
-               [1, 0, 0, 0.25], [0, 1, 0, 0]])
-W2 = np.diag([0.001, 0.001, 0.0, 0.0])
 SCENARIOS = ["wall_backout", "islands_current", "narrow_passage", "channel_turn"]
-
-
-def system2(d, t, runs, seed):
-    rng = np.random.default_rng(seed)
-    dt = t[1] - t[0]
-    x = np.zeros((runs, 4))
-    alive = np.ones(runs, dtype=bool)
-    out = [1.0]
-    scale = np.sqrt(np.diag(W2) * dt)
-    for k in range(1, len(t)):
-        x = x + dt * x @ A2.T + rng.standard_normal((runs, 4)) * scale
-        alive &= x[:, 2] < d[k]
-        out.append(alive.mean())
-    return np.array(out)
 
 
 def part1(runs: int) -> None:
@@ -60,7 +44,7 @@ def part1(runs: int) -> None:
     for name, (d, d_dot, t_end) in cases.items():
         sel = t <= t_end + 1e-9
         pa = survival_probability(A2, W2, np.array([0, 0, 1.0, 0]), t[sel], d[sel], d_dot[sel])
-        mc = system2(d[sel], t[sel], runs, seed=7)
+        mc = survival(d[sel], t[sel], runs, seed=7)
         gap = pa - mc
         marks = "  ".join(f"t={x:g}: {pa[int(x / 0.01)]:.3f}/{mc[int(x / 0.01)]:.3f}"
                           for x in (5, 10, 15, 20, 25, 30, 35, 40) if x <= t_end)

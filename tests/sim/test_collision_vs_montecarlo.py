@@ -21,32 +21,14 @@ from algorithms.plan_io import parse_plan
 from algorithms.scenario import load_scenario
 from sim.collisions import hull_contact
 from sim.montecarlo import run_plan
-
-A2 = np.array([[1.04, 1.20, 0.50, 0.85], [-4.18, -4.01, -1.56, -2.66],
-               [1, 0, 0, 0.25], [0, 1, 0, 0]])
-W2 = np.diag([0.001, 0.001, 0.0, 0.0])
-
-
-def system2_survival(d, t, runs, seed):
-    """Euler-Maruyama Monte Carlo of System 2 absorbed where y >= d(t)."""
-    rng = np.random.default_rng(seed)
-    dt = t[1] - t[0]
-    x = np.zeros((runs, 4))
-    alive = np.ones(runs, dtype=bool)
-    out = [1.0]
-    scale = np.sqrt(np.diag(W2) * dt)
-    for k in range(1, len(t)):
-        x = x + dt * x @ A2.T + rng.standard_normal((runs, 4)) * scale
-        alive &= x[:, 2] < d[k]
-        out.append(alive.mean())
-    return np.array(out)
+from sim.system2 import A2, W2, survival
 
 
 def test_algorithm_6_matches_system_2_past_a_wall():
     t = np.arange(0.0, 25.0 + 1e-9, 0.01)
     d = np.where(t >= 5.0, 0.1, np.inf)
     predicted = survival_probability(A2, W2, np.array([0, 0, 1.0, 0]), t, d, np.zeros_like(t))
-    measured = system2_survival(d, t, 4000, seed=2)
+    measured = survival(d, t, 4000, seed=2)
     assert np.abs(predicted - measured).max() < 0.017 + 3 * 0.008
 
 
