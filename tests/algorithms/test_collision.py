@@ -23,12 +23,7 @@ from algorithms.collision import (
 from algorithms.error_stats import ALONG, CROSS
 from algorithms.maneuvers import Maneuver
 from algorithms.obstacles import Footprint, ObstacleMap
-
-# System 2 of 3.7.1: x = [v, r, y, psi].
-A2 = np.array([[1.04, 1.20, 0.50, 0.85], [-4.18, -4.01, -1.56, -2.66],
-               [1, 0, 0, 0.25], [0, 1, 0, 0]])
-W2 = np.diag([0.001, 0.001, 0.0, 0.0])
-C2 = np.array([0.0, 0.0, 1.0, 0.0])
+from sim.system2 import A2, C2, W2  # System 2 of 3.7.1: x = [v, r, y, psi]
 
 
 @pytest.mark.parametrize(("mean", "V", "d"), [(0.0, 1.0, 0.5), (0.3, 0.04, 0.2),
