@@ -74,7 +74,7 @@ async def _zenoh_mode(session: zenoh.Session, vehicle: str, mode: Mode):
 
 @pytest.mark.asyncio
 async def test_ground_stations_command_the_real_daemon_and_its_rules_hold(tmp_path) -> None:
-    async with sitl_daemon(SCENARIO, tmp_path, speed=4.0) as (world, bus):
+    async with sitl_daemon(SCENARIO, tmp_path, speed=2.0) as (world, bus):
         clock, tm = world.clock, world.telemetry
         gcs = Gcs(tm.mavlink_port)
         conf = session_config("peer", (), (tm.zenoh_endpoint,), False)
