@@ -22,6 +22,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import shapely
@@ -247,12 +248,16 @@ class ObstacleGates:
     log_clear: float = 0.0
     _gated: int = -1
     _last_risk: float = -1.0
+    _next: int = 0
     _nominal: tuple[np.ndarray, np.ndarray] | None = None
 
     def __call__(self, tau: float, mean: np.ndarray, cov: np.ndarray
                  ) -> tuple[np.ndarray, np.ndarray]:
-        j = int(np.argmin(np.abs(self.taus - tau)))
-        w = int(self.window[j])
+        j = self._next
+        if not (j < len(self.taus) and self.taus[j] == tau):
+            j = int(np.argmin(np.abs(self.taus - tau)))
+        self._next = j + 1
+        w = self.window[j]
         if not self.obstacles.polygons or self._gated == w:
             return mean, cov
         if j == 0 or self.window[j - 1] != w:
@@ -264,33 +269,40 @@ class ObstacleGates:
                 self._last_risk = risk
                 return mean, cov
         self._gated = w
-        h, limit = hull_constraints(self.maneuver.reference(tau), mean, cov, self.obstacles,
-                                    self.footprint)
+        ref = self.poses[j] if self.taus[j] == tau else self.maneuver.reference(tau)
+        h, limit = hull_constraints(ref, mean, cov, self.obstacles, self.footprint)
         for k in range(len(limit)):
             p, mean, cov = gate_update(mean, cov, h[k], float(limit[k]))
             self.log_clear += math.log(max(p, 1e-300))
         return mean, cov
+
+    @cached_property
+    def poses(self) -> np.ndarray:
+        """The maneuver's reference poses (S, 3) at the samples."""
+        return self.maneuver.reference(self.taus)
 
     def _risk(self, j: int, mean: np.ndarray, cov: np.ndarray) -> float:
         """The largest single-constraint hit probability at sample j, from the constraints
         at the nominal pose (``nominal_constraints``, once per leg): to find the peak."""
         if self._nominal is None:
             self._nominal = nominal_constraints(self.maneuver, self.taus, self.obstacles,
-                                                self.footprint)
+                                                self.footprint, self.poses)
         h, d = self._nominal[0][j], self._nominal[1][j]
-        V = np.einsum("ni,ij,nj->n", h, cov, h)
+        V = ((h @ cov) * h).sum(axis=1)
         z = (d - h @ mean) / np.sqrt(np.maximum(V, MIN_GATE_VARIANCE))
         return float(ndtr(-z.min()))
 
 
 def nominal_constraints(
-    m: Maneuver, taus: np.ndarray, obstacles: ObstacleMap, footprint: Footprint
+    m: Maneuver, taus: np.ndarray, obstacles: ObstacleMap, footprint: Footprint,
+    poses: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Gate outputs h (S, R, 6) and distances d (S, R) of the hull's nearest point and its
     corners to every obstacle (R = 5 k) at the nominal poses of m at ``taus``: the
     constraints of ``hull_constraints`` linearised at the reference, h . e0 >= d, for
-    all samples in one vectorised geometry query."""
-    poses = m.reference(taus)
+    all samples in one vectorised geometry query. ``poses`` are m's reference poses at
+    taus when the caller has them."""
+    poses = m.reference(taus) if poses is None else poses
     S, k = len(poses), len(obstacles.polygons)
     corners = footprint.corners(poses)
     dist, direction, point = obstacles.nearest_points(np.concatenate(
@@ -324,23 +336,26 @@ def hull_constraints(
     IMPLIED_CORRELATION) a nearer one's, which it would only count twice.
     """
     c, s = math.cos(ref[2]), math.sin(ref[2])
-    ex, ey = mean[ALONG], mean[CROSS]
-    pose = ref + np.array([c * ex - s * ey, s * ex + c * ey, mean[HEADING]])
+    ex, ey = float(mean[ALONG]), float(mean[CROSS])
+    pose = np.array([ref[0] + (c * ex - s * ey), ref[1] + (s * ex + c * ey),
+                     ref[2] + mean[HEADING]])
     # The hull's points move with the position error and swing with the heading error by
     # at most the half diagonal: beyond REACH_SD such sd an obstacle is not gated.
     half_diagonal = 0.5 * math.hypot(footprint.length, footprint.width)
-    reach = REACH_SD * (math.sqrt(max(np.linalg.eigvalsh(
-        cov[ALONG:CROSS + 1, ALONG:CROSS + 1]).max(), 0.0)) + half_diagonal * math.sqrt(
+    # largest eigenvalue of the (symmetric, lower triangle) position covariance
+    sxx, sxy, syy = cov[ALONG, ALONG], cov[CROSS, ALONG], cov[CROSS, CROSS]
+    lam = 0.5 * (sxx + syy) + math.hypot(0.5 * (sxx - syy), sxy)
+    reach = REACH_SD * (math.sqrt(max(lam, 0.0)) + half_diagonal * math.sqrt(
         max(cov[HEADING, HEADING], 0.0)))
     # No hull point is nearer an obstacle than the centre less the half diagonal.
     if not np.any(obstacles.distance(pose[:2]) <= reach + half_diagonal):
-        return np.zeros((0, 6)), np.zeros(0)
+        return _NO_CONSTRAINTS
     corners = footprint.corners(pose)[0]
     dist, direction, point = obstacles.nearest_points(np.concatenate(
         [footprint.hulls(pose), shapely.points(corners)]))
     near = np.flatnonzero(dist[0] <= reach)
     if near.size == 0:
-        return np.zeros((0, 6)), np.zeros(0)
+        return _NO_CONSTRAINTS
     # rows: the hull's nearest point to each near obstacle, then each corner's
     d = np.concatenate([dist[0, near], dist[1:, near].T.ravel()])
     u = np.concatenate([direction[0, near], np.transpose(direction[1:, near], (1, 0, 2)
@@ -351,16 +366,28 @@ def hull_constraints(
     h[:, ALONG] = c * u[:, 0] + s * u[:, 1]
     h[:, CROSS] = -s * u[:, 0] + c * u[:, 1]
     h[:, HEADING] = u[:, 1] * arm[:, 0] - u[:, 0] * arm[:, 1]
-    V = np.einsum("ni,ij,nj->n", h, cov, h)
+    hS = h @ cov
+    V = (hS * h).sum(axis=1)
+    cross = hS @ h.T
+    sd = np.sqrt(np.maximum(V, 0.0))
     keep: list[int] = []
-    for i in np.argsort(d, kind="stable"):
-        if d[i] > REACH_SD * math.sqrt(max(V[i], 0.0)):
+    for i in np.argsort(d, kind="stable").tolist():
+        if d[i] > REACH_SD * sd[i]:
             continue
-        if any(h[i] @ cov @ h[j] > IMPLIED_CORRELATION * math.sqrt(V[i] * V[j])
-               for j in keep):
+        if keep and _implied(cross[i, keep], V[i] * V[keep]):
             continue
-        keep.append(int(i))
+        keep.append(i)
     return h[keep], h[keep] @ mean + d[keep]
+
+
+_NO_CONSTRAINTS = (np.zeros((0, 6)), np.zeros(0))
+
+
+def _implied(cross: np.ndarray, var_products: np.ndarray) -> bool:
+    """Whether any correlation cross / sqrt(var_products) exceeds IMPLIED_CORRELATION."""
+    if np.any(var_products < 0.0):
+        raise ValueError("a gate output has negative variance")
+    return bool(np.any(cross > IMPLIED_CORRELATION * np.sqrt(var_products)))
 
 
 IMPLIED_CORRELATION = 0.99

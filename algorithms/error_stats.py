@@ -116,18 +116,26 @@ class ManeuverDynamics:
     cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     def cached_step(self, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``step(h)``, computed once per step length."""
-        key = ("step", round(h, 12))
-        if key not in self.cache:
-            self.cache[key] = self.step(h)
-        return self.cache[key]
+        """``step(h)``, computed once per step length (to 1e-12 s)."""
+        try:
+            return self.cache["step", h]
+        except KeyError:
+            key = ("step", round(h, 12))
+            if key not in self.cache:
+                self.cache[key] = self.step(h)
+            self.cache["step", h] = out = self.cache[key]
+            return out
 
     def cached_integrator(self, h: float) -> tuple[np.ndarray, np.ndarray]:
-        """``integrator(h)``, computed once per step length."""
-        key = ("int", round(h, 12))
-        if key not in self.cache:
-            self.cache[key] = self.integrator(h)
-        return self.cache[key]
+        """``integrator(h)``, computed once per step length (to 1e-12 s)."""
+        try:
+            return self.cache["int", h]
+        except KeyError:
+            key = ("int", round(h, 12))
+            if key not in self.cache:
+                self.cache[key] = self.integrator(h)
+            self.cache["int", h] = out = self.cache[key]
+            return out
 
     def mean_propagator(self, h: float) -> np.ndarray:
         """13x13 transition of z = [e0, 1, g] over h, with g = J1^T F rotating by S1^T (3.74)."""
@@ -292,6 +300,35 @@ def _local_step(
     return affine_propagator(A, dyn.W, rhs - A @ mean, h)
 
 
+def _local_flow(
+    dyn: ManeuverDynamics, nu_r: np.ndarray, mean: np.ndarray, f_ref: np.ndarray, h: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(Phi, g) of ``_local_step`` without the covariance: one 7x7 exponential of the
+    linearised system augmented with its constant input (the switch time's Newton steps)."""
+    A = _jacobian(dyn, nu_r, mean, f_ref)
+    rhs = dyn.A0 @ mean + dyn.d + _remainder(nu_r, mean, f_ref)
+    rhs[:2] += f_ref
+    Z = np.zeros((7, 7))
+    Z[:6, :6], Z[:6, 6] = A, rhs - A @ mean
+    E = expm(Z * h)
+    return E[:6, :6], E[:6, 6]
+
+
+def reference_pose(m: Maneuver, tau: float) -> tuple[float, float, float]:
+    """``m.reference(tau)`` for one scalar tau, in plain floats (no array overhead)."""
+    u, v, r = (float(x) for x in m.nu_r)
+    rt = r * tau
+    if abs(r) < 1e-12:
+        dx, dy = u * tau, v * tau
+    else:
+        sr, cr = math.sin(rt), math.cos(rt)
+        dx = (u * sr + v * (cr - 1.0)) / r
+        dy = (u * (1.0 - cr) + v * sr) / r
+    X, Y, psi = (float(x) for x in m.start)
+    c, s = math.cos(psi), math.sin(psi)
+    return X + c * dx - s * dy, Y + s * dx + c * dy, psi + rt
+
+
 def _remainder(nu_r: np.ndarray, mean: np.ndarray, f_ref: np.ndarray) -> np.ndarray:
     """What the exact error dynamics add to A0 e + d + J1^T F at ``mean``: the force's
     rotation by psi_e and the kinematics beyond first order (see ``_jacobian``)."""
@@ -373,11 +410,11 @@ def _switch(
     start_mean = mean
     end = m.end
     for _ in range(3):
-        ref = m.reference(m.duration + shift)
-        c, s = np.cos(ref[2]), np.sin(ref[2])
-        pose = ref + np.array(
-            [c * mean[ALONG] - s * mean[CROSS], s * mean[ALONG] + c * mean[CROSS], mean[HEADING]]
-        )
+        ref = reference_pose(m, m.duration + shift)
+        c, s = math.cos(ref[2]), math.sin(ref[2])
+        ea, ec = float(mean[ALONG]), float(mean[CROSS])
+        pose = (ref[0] + (c * ea - s * ec), ref[1] + (s * ea + c * ec),
+                ref[2] + float(mean[HEADING]))
         rel = relative(end, pose)
         rate = m.nu_r[0] + mean[0] if index == ALONG else m.nu_r[2] + mean[2]
         value = rel[0] if index == ALONG else rel[2]
@@ -385,7 +422,7 @@ def _switch(
             break
         h = -value / rate
         f_mid = _force_in_reference(f_global, m.start[2] + m.nu_r[2] * (m.duration + shift))
-        Phi, _, g = _local_step(dyn, m.nu_r, mean, f_mid, h)
+        Phi, g = _local_flow(dyn, m.nu_r, mean, f_mid, h)
         mean = Phi @ mean + g
         shift += h
     out = mean.copy()
@@ -459,11 +496,12 @@ def predict_leg(
     mean[:3] -= m.nu_r - prev_nu
     edges = np.append(taus, m.duration)
     out_mean, out_cov = [], []
-    for j, tau0 in enumerate(taus):
-        out_mean.append(mean.copy())
-        out_cov.append(cov.copy())
+    for j, tau0 in enumerate(np.asarray(taus, dtype=float).tolist()):
+        # no step or gate changes an array in place: the samples need no copies
+        out_mean.append(mean)
+        out_cov.append(cov)
         if gate is not None:
-            mean, cov = gate(float(tau0), mean, cov)
+            mean, cov = gate(tau0, mean, cov)
         span = edges[j + 1] - tau0
         pieces = max(1, math.ceil(span / max_step - 1e-9))
         h = span / pieces
@@ -489,7 +527,7 @@ def _step(
     linearize: str,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mean and covariance after one step of length h from tau within maneuver m."""
-    large = abs(mean[HEADING]) > RELINEARIZE_HEADING or np.max(np.abs(mean[:2])) > (
+    large = abs(mean[HEADING]) > RELINEARIZE_HEADING or max(abs(mean[0]), abs(mean[1])) > (
         RELINEARIZE_SPEED
     )
     if linearize == "reference" or not large:

@@ -36,11 +36,17 @@ class Footprint:
     def corners(self, poses: np.ndarray) -> np.ndarray:
         """Hull corners (n, 4, 2) at poses (n, 3) = [X, Y, psi]."""
         poses = np.atleast_2d(poses)
+        c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
+        lx, ly = self._local[:, 0], self._local[:, 1]
+        out = np.empty((len(poses), 4, 2))
+        out[..., 0] = poses[:, 0:1] + (lx * c - ly * s)
+        out[..., 1] = poses[:, 1:2] + (lx * s + ly * c)
+        return out
+
+    @cached_property
+    def _local(self) -> np.ndarray:
         hx, hy = 0.5 * self.length, 0.5 * self.width
-        local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
-        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
-        R = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # (n, 2, 2)
-        return poses[:, None, :2] + local @ np.transpose(R, (0, 2, 1))
+        return np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
 
     def hulls(self, poses: np.ndarray) -> np.ndarray:
         """Hull polygons (n,) at poses (n, 3)."""
@@ -102,16 +108,15 @@ class ObstacleMap:
     def nearest_points(self, geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Distance (n, k) from each geometry to each obstacle, the unit direction (n, k, 2)
         from its nearest point toward the obstacle's (zero where they touch), and its
-        nearest point (n, k, 2)."""
+        nearest point (n, k, 2), by one vectorised shortest-line query."""
         n, k = len(geoms), len(self.polygons)
-        dist = np.empty((n, k))
+        if n == 0 or k == 0:
+            return np.zeros((n, k)), np.zeros((n, k, 2)), np.zeros((n, k, 2))
+        line = shapely.get_coordinates(shapely.shortest_line(
+            np.asarray(geoms)[:, None], self._prepared[None, :])).reshape(n, k, 2, 2)
+        delta = line[:, :, 1] - line[:, :, 0]
+        dist = np.hypot(delta[..., 0], delta[..., 1])
         direction = np.zeros((n, k, 2))
-        points = np.empty((n, k, 2))
-        for j, poly in enumerate(self.polygons):
-            line = shapely.get_coordinates(shapely.shortest_line(geoms, poly)).reshape(n, 2, 2)
-            delta = line[:, 1] - line[:, 0]
-            dist[:, j] = np.hypot(delta[:, 0], delta[:, 1])
-            ok = dist[:, j] > 0.0
-            direction[ok, j] = delta[ok] / dist[ok, j, None]
-            points[:, j] = line[:, 0]
-        return dist, direction, points
+        ok = dist > 0.0
+        direction[ok] = delta[ok] / dist[ok, None]
+        return dist, direction, line[:, :, 0]
