@@ -34,6 +34,7 @@ from algorithms.error_stats import (
     ManeuverDynamics,
     maneuver_dynamics,
     predict,
+    reference_pose,
 )
 from algorithms.heuristic import Heuristic, corner_waypoints
 from algorithms.maneuvers import (
@@ -234,17 +235,18 @@ class _Search:
             for m in ms])
         return None if self.obstacles.hull_hits(path, self.problem.footprint).any() else path
 
-    def evaluate(self, parent_id: int, parent: _Node, ms: tuple[Maneuver, ...]
-                 ) -> tuple[_Node, np.ndarray] | None:
+    def evaluate(self, parent_id: int, parent: _Node, ms: tuple[Maneuver, ...],
+                 end: np.ndarray | None = None) -> tuple[_Node, np.ndarray] | None:
         """The child adding ms to parent with its nominal path; None when its hull
         collides nominally or its prediction leaves the model's domain."""
         path = self.nominal_path(ms)
         if path is None:
             return None
-        node = self.child(parent_id, parent, ms)
+        node = self.child(parent_id, parent, ms, end)
         return None if node is None else (node, path)
 
-    def child(self, parent_id: int, parent: _Node, ms: tuple[Maneuver, ...]) -> _Node | None:
+    def child(self, parent_id: int, parent: _Node, ms: tuple[Maneuver, ...],
+              end: np.ndarray | None = None) -> _Node | None:
         """The node after adding maneuvers ms: only the new legs are evaluated. None when the
         predicted mean error leaves the small-error domain the prediction rests on."""
         p = self.problem
@@ -266,7 +268,13 @@ class _Search:
                     return None
             nu, T = m.nu_r, T + m.duration
             T_cost += (p.cw if m.letter == "w" else 1.0) * m.duration
-        return _Node(parent_id, ms, ms[-1].end, nu, mean, cov, T, T_cost, log_clear)
+        end = _end(ms[-1]) if end is None else end
+        return _Node(parent_id, ms, end, nu, mean, cov, T, T_cost, log_clear)
+
+
+def _end(m: Maneuver) -> np.ndarray:
+    """``m.end`` without the array overhead of ``Maneuver.reference``."""
+    return np.array(reference_pose(m, m.duration))
 
 
 def _check_endpoints(search: _Search) -> None:
@@ -323,7 +331,7 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
     nodes = [_Node(-1, (), np.asarray(problem.start, float), start_nu, np.zeros(6),
                    np.zeros((6, 6)), 0.0, 0.0, 0.0)]
     h_of = [h0]
-    pending: list[tuple[int, tuple[Maneuver, ...], float]] = []
+    pending: list[tuple[int, tuple[Maneuver, ...], float, np.ndarray]] = []
     queue: list[tuple[float, int, bool, int]] = [(h0, 0, True, 0)]
     order = itertools.count(1)
     tree: list[np.ndarray] = []
@@ -333,8 +341,8 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
     while queue:
         _, _, evaluated, i = heapq.heappop(queue)
         if not evaluated:
-            parent_id, ms, h = pending[i]
-            n = search.evaluate(parent_id, nodes[parent_id], ms)
+            parent_id, ms, h, end = pending[i]
+            n = search.evaluate(parent_id, nodes[parent_id], ms, end)
             if n is None:
                 continue
             node, path = n
@@ -355,7 +363,7 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
                               f"{problem.max_iterations} iterations exhausted")
         iterations += 1
         children = search.candidates(node)
-        ends = np.array([ms[-1].end for ms in children])
+        ends = np.array([reference_pose(ms[-1], ms[-1].duration) for ms in children])
         h = search.heuristic(ends[:, :2])
         p_clear = math.exp(node.log_clear)
         for hn, ms, end in zip(h, children, ends, strict=True):
@@ -365,7 +373,7 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
             key = _cell(end, ms[-1].nu_r, problem)
             if not math.isfinite(g_low + hn) or best.get(key, math.inf) <= g_low:
                 continue
-            pending.append((i, ms, float(hn)))
+            pending.append((i, ms, float(hn), end))
             f_low = g_low + hn if time_only else (T_cost + hn) / p_clear
             heapq.heappush(queue, (f_low, next(order), False, len(pending) - 1))
     raise NoPlanError("unreachable", "no plan: every branch of the search collides "
