@@ -6,37 +6,113 @@ covariance through each trim's cached propagators) and with ``predict``'s defaul
 ``linearize="mean"`` (one matrix exponential per 0.5 s step where the mean is large), so
 the ratio of the two is measured in one run.
 
-    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/planner_speed.py
+``--baseline REV`` also runs the same scenarios on the ``algorithms`` package of git
+revision REV (extracted to a temporary directory, run in a subprocess) and says whether
+each chosen plan and its Phit are unchanged, so a speed-up is measured before and after
+in one run:
+
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/planner_speed.py [--baseline REV]
 """
 
 from __future__ import annotations
 
-from algorithms.plan_io import format_plan
-from algorithms.planner import PLANNER_LINEARIZE, PlanningProblem, plan
-from algorithms.scenario import load_scenario
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
 
+ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ["wall_backout", "islands_current", "narrow_passage", "channel_turn"]
+MODES = ("robust", "mean", "time_only")
 
 
-def _cols(r) -> str:
-    return f"{r.iterations:5d} {r.wall_time_s:7.3f} {1e3 * r.wall_time_s / r.iterations:7.1f}"
+def measure() -> list[dict]:
+    """Each scenario's robust, robust (linearize="mean") and time-only runs, on the
+    ``algorithms`` package first on sys.path and the scenarios of the working directory."""
+    from algorithms.plan_io import format_plan
+    from algorithms.planner import PlanningProblem, plan
+    from algorithms.scenario import load_scenario
+
+    rows = []
+    for name in SCENARIOS:
+        sc = load_scenario(f"scenarios/{name}.toml")
+        runs = {
+            "robust": plan(PlanningProblem.from_scenario(sc)),
+            "mean": plan(PlanningProblem.from_scenario(sc, linearize="mean")),
+            "time_only": plan(PlanningProblem.from_scenario(sc), time_only=True),
+        }
+        rows.append({"scenario": name, **{
+            mode: {"iterations": r.iterations, "wall_s": r.wall_time_s,
+                   "plan": format_plan(r.plan), "p_hit": r.p_hit}
+            for mode, r in runs.items()}})
+    return rows
 
 
-def main() -> None:
+def baseline(rev: str) -> list[dict]:
+    """``measure()`` on the algorithms package and scenarios of git revision rev."""
+    with tempfile.TemporaryDirectory() as tmp:
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "algorithms",
+                                  "scenarios"], check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", tmp], input=archive, check=True)
+        out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--json"],
+                             cwd=tmp, env={**os.environ, "PYTHONPATH": tmp}, check=True,
+                             capture_output=True, text=True).stdout
+    return json.loads(out)
+
+
+def _cols(r: dict) -> str:
+    return f"{r['iterations']:5d} {r['wall_s']:7.3f} {1e3 * r['wall_s'] / r['iterations']:7.2f}"
+
+
+def print_table(rows: list[dict], title: str) -> None:
+    from algorithms.planner import PLANNER_LINEARIZE
+
+    print(title)
     print(f"{'':16s} {'robust (' + PLANNER_LINEARIZE + ')':>21s} | {'robust (mean)':>21s} | "
           f"{'':7s} | {'time-only':>21s} |")
     print(f"{'scenario':16s} {'iter':>5s} {'wall s':>7s} {'ms/it':>7s} | {'iter':>5s} "
           f"{'wall s':>7s} {'ms/it':>7s} | {'speedup':>7s} | {'iter':>5s} {'wall s':>7s} "
           f"{'ms/it':>7s} | robust plan")
-    for name in SCENARIOS:
-        sc = load_scenario(f"scenarios/{name}.toml")
-        r = plan(PlanningProblem.from_scenario(sc))
-        m = plan(PlanningProblem.from_scenario(sc, linearize="mean"))
-        t = plan(PlanningProblem.from_scenario(sc), time_only=True)
-        print(f"{name:16s} {_cols(r)} | {_cols(m)} | {m.wall_time_s / r.wall_time_s:6.1f}x | "
-              f"{_cols(t)} | {format_plan(r.plan)}"
-              + ("" if format_plan(m.plan) == format_plan(r.plan)
-                 else f" (mean: {format_plan(m.plan)})"))
+    for row in rows:
+        r, m, t = (row[mode] for mode in MODES)
+        print(f"{row['scenario']:16s} {_cols(r)} | {_cols(m)} | "
+              f"{m['wall_s'] / r['wall_s']:6.1f}x | {_cols(t)} | {r['plan']}"
+              + ("" if m["plan"] == r["plan"] else f" (mean: {m['plan']})"))
+
+
+def compare(new: list[dict], old: list[dict], rev: str) -> None:
+    """Per scenario and mode: speed-up over rev, and whether plan and Phit are unchanged."""
+    print(f"against {rev}: speed-up of the wall time; plan unchanged; relative change of Phit")
+    for a, b in zip(new, old, strict=True):
+        cells = []
+        for mode in MODES:
+            x, y = a[mode], b[mode]
+            dp = abs(x["p_hit"] - y["p_hit"]) / max(abs(y["p_hit"]), 1e-300)
+            cells.append(f"{mode} {y['wall_s'] / x['wall_s']:4.1f}x "
+                         f"{'same' if x['plan'] == y['plan'] else 'CHANGED'} {dp:.0e}")
+        print(f"{a['scenario']:16s} " + " | ".join(cells))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--baseline", metavar="REV",
+                        help="also run git revision REV's planner and compare")
+    parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.json:
+        json.dump(measure(), sys.stdout)
+        return
+    old = baseline(args.baseline) if args.baseline else None
+    new = measure()
+    print_table(new, "this tree")
+    if old is not None:
+        print()
+        print_table(old, f"baseline {args.baseline}")
+        print()
+        compare(new, old, args.baseline)
 
 
 if __name__ == "__main__":
