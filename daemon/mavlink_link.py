@@ -448,7 +448,8 @@ class MavlinkLink:
             wait = min(due.values(), default=now + 1.0) - loop.time()
             self._reschedule.clear()
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._reschedule.wait(), max(wait, 0.0))
+                async with asyncio.timeout(max(wait, 0.0)):
+                    await self._reschedule.wait()
 
     async def _statustexts(self, events: Any) -> None:
         while True:

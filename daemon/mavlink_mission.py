@@ -279,7 +279,8 @@ class MissionProtocol:
             deadline = asyncio.get_running_loop().time() + self.config.item_timeout_s
             while (left := deadline - asyncio.get_running_loop().time()) > 0:
                 try:
-                    msg = await asyncio.wait_for(self._items.get(), left)
+                    async with asyncio.timeout(left):
+                        msg = await self._items.get()
                 except TimeoutError:
                     break
                 if getattr(msg, "mission_type", mission_type) != mission_type:

@@ -302,7 +302,8 @@ class PlannerService:
         started = time.monotonic()
         timeout_s = self.timeout_s if self.params is None else self.params["FS_PLAN_TMO"]
         try:
-            outcome = await asyncio.wait_for(self.worker.solve(job), timeout_s)
+            async with asyncio.timeout(timeout_s):
+                outcome = await self.worker.solve(job)
         except asyncio.CancelledError:
             self._replace_worker()
             raise

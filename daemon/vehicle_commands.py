@@ -130,7 +130,8 @@ class CommandChannel:
         except asyncio.QueueFull:
             return Reply(False, "too many commands waiting for the daemon")
         try:
-            return await asyncio.wait_for(future, timeout)
+            async with asyncio.timeout(timeout):
+                return await future
         except TimeoutError:
             return Reply(False, f"the daemon did not answer within {timeout:g} s")
 

@@ -165,7 +165,8 @@ class SerialLink:
         waiter = asyncio.get_running_loop().create_future()
         self._waiters.add(waiter)
         try:
-            await asyncio.wait_for(waiter, delay)
+            async with asyncio.timeout(delay):
+                await waiter
         except TimeoutError:
             pass
         finally:
@@ -183,7 +184,8 @@ class SerialLink:
             add, remove = loop.add_reader, loop.remove_reader
         add(fd, _resolve, waiter)
         try:
-            await asyncio.wait_for(waiter, timeout)
+            async with asyncio.timeout(timeout):
+                await waiter
         except TimeoutError:
             return False
         finally:

@@ -321,10 +321,12 @@ class Tcm2Driver:
         while not self._replies.empty():
             self._replies.get_nowait()
         try:
-            await asyncio.wait_for(self.link.write(command.encode() + b"\r"), self._reply_timeout_s)
+            async with asyncio.timeout(self._reply_timeout_s):
+                await self.link.write(command.encode() + b"\r")
             if not wait_for_reply:
                 return
-            reply = await asyncio.wait_for(self._replies.get(), self._reply_timeout_s)
+            async with asyncio.timeout(self._reply_timeout_s):
+                reply = await self._replies.get()
         except (TimeoutError, ConnectionError) as exc:
             raise Tcm2ConfigurationError(
                 f"TCM2 on {self.link.port} did not answer {command!r} within "
