@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/usv sitl scenarios/eccbaw.toml --missions 2 --out out/sitl
+	$(BIN)/usv sitl scenarios/eccbaw.toml --out out/sitl
 
 test: $(STAMP)
 	$(BIN)/ruff check .
