@@ -74,8 +74,13 @@ class Subscription(Generic[T]):
     dropped: int = 0
 
     async def get(self) -> Stamped[T]:
-        """The next value (waits)."""
-        return await self.queue.get()
+        """The next value (waits). With a backlog it still yields to the event loop once per
+        value: ``await queue.get()`` on a non-empty queue does not, so a reader draining a
+        burst (the recorder after a plan, say) would hold the control loop off meanwhile."""
+        if self.queue.empty():
+            return await self.queue.get()
+        await asyncio.sleep(0)
+        return self.queue.get_nowait()
 
     def get_nowait(self) -> Stamped[T] | None:
         """The next value, or None if there is none yet."""
