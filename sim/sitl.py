@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
+import re
 import socket
 import tempfile
 import time
@@ -102,7 +104,7 @@ class SitlWorld:
     """The plant and its twins; run :meth:`run` as a task."""
 
     def __init__(self, scenario: Scenario, limits: ActuatorLimits, workdir: Path,
-                 clock: ScaledClock, *, seed: int = 0) -> None:
+                 clock: ScaledClock, *, seed: int = 0, vehicle_id: str = "sitl") -> None:
         self.scenario = scenario
         self.truth: VesselModel = replace(scenario.vessel, limits=limits)
         self.clock = clock
@@ -123,7 +125,7 @@ class SitlWorld:
         self.pwm = PwmSysfsTwin(self.workdir / "pwm", self.calibration)
         self.t = 0.0
         self.track: list[tuple[float, float, float, float]] = []
-        self.telemetry = SitlTelemetry.free()
+        self.telemetry = SitlTelemetry.free(vehicle_id)
 
     async def run(self) -> None:
         """Step the plant and run the twins until cancelled."""
@@ -160,22 +162,35 @@ class SitlWorld:
             await self.clock.sleep(PLANT_DT * 2)
 
 
+def mavlink_system_id(vehicle_id: str) -> int:
+    """The MAVLink system id of a vehicle id: its trailing number if that is in 1..255
+    (``usv7`` -> 7, ``12`` -> 12), else 1."""
+    digits = re.search(r"[0-9]+$", vehicle_id)
+    number = int(digits.group()) if digits else 0
+    return number if 1 <= number <= 255 else 1
+
+
 @dataclass(frozen=True)
 class SitlTelemetry:
     """Where a SITL daemon's links talk: MAVLink to a ground station listening on
-    ``udpin:127.0.0.1:<mavlink_port>``, zenoh listening on ``tcp/127.0.0.1:<zenoh_port>``."""
+    ``udpin:127.0.0.1:<mavlink_port>``, zenoh listening on ``tcp/127.0.0.1:<zenoh_port>``;
+    the vehicle is ``usv/<vehicle_id>/...`` on zenoh and MAVLink system ``system_id``."""
 
     mavlink_port: int
     zenoh_port: int
     vehicle_id: str = "sitl"
+    system_id: int = 1
+    connect: tuple[str, ...] = ()
+    """zenoh endpoints the daemon connects to (other vehicles', a router's)."""
 
     @classmethod
-    def free(cls) -> SitlTelemetry:
+    def free(cls, vehicle_id: str = "sitl") -> SitlTelemetry:
         """Ports nobody uses now, so several SITL daemons run side by side."""
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp, socket.socket() as tcp:
             udp.bind(("127.0.0.1", 0))
             tcp.bind(("127.0.0.1", 0))
-            return cls(udp.getsockname()[1], tcp.getsockname()[1])
+            return cls(udp.getsockname()[1], tcp.getsockname()[1], vehicle_id,
+                       mavlink_system_id(vehicle_id))
 
     @property
     def zenoh_endpoint(self) -> str:
@@ -223,6 +238,7 @@ log_dir = "{out / 'log'}"
 [mavlink]
 enabled = true
 url = "udpout:127.0.0.1:{tm.mavlink_port}"
+system_id = {tm.system_id}
 
 [mavlink.origin]
 lat_deg = {SITL_ORIGIN.lat_deg}
@@ -232,6 +248,7 @@ lon_deg = {SITL_ORIGIN.lon_deg}
 enabled = true
 vehicle_id = "{tm.vehicle_id}"
 listen = ["{tm.zenoh_endpoint}"]
+connect = {json.dumps(list(tm.connect))}
 {extra}"""
     path = world.workdir / "usv.toml"
     path.write_text(text, encoding="utf-8")
@@ -240,9 +257,14 @@ listen = ["{tm.zenoh_endpoint}"]
 
 @contextlib.asynccontextmanager
 async def sitl_daemon(scenario_path: Path, out: Path, *, speed: float, rate: float = 10.0,
-                      seed: int = 0, extra: str = "") -> AsyncIterator[tuple[SitlWorld, Bus]]:
+                      seed: int = 0, extra: str = "", vehicle_id: str = "sitl",
+                      stop: asyncio.Event | None = None, zenoh_connect: tuple[str, ...] = ()
+                      ) -> AsyncIterator[tuple[SitlWorld, Bus]]:
     """The world and the daemon (in this process, on its bus) running; both stopped and the
-    ptys closed on exit. ``extra`` is appended to the daemon's config."""
+    ptys closed on exit. ``extra`` is appended to the daemon's config; ``vehicle_id`` is
+    the zenoh vehicle id (and gives the MAVLink system id, :func:`mavlink_system_id`).
+    ``stop`` is the daemon's stop event, which it also sets on SIGTERM and SIGINT (watch it
+    to end early). ``zenoh_connect``: endpoints its zenoh session connects to (a fleet's)."""
     from daemon.app import declare_topics, run_daemon  # the daemon runs on the SITL's bus
     from daemon.config import load_config
 
@@ -252,10 +274,11 @@ async def sitl_daemon(scenario_path: Path, out: Path, *, speed: float, rate: flo
     bus = Bus(clock)
     declare_topics(bus)
     with tempfile.TemporaryDirectory(prefix="usv-sitl-") as tmp:
-        world = SitlWorld(scenario, limits, Path(tmp), clock, seed=seed)
+        world = SitlWorld(scenario, limits, Path(tmp), clock, seed=seed, vehicle_id=vehicle_id)
+        world.telemetry = replace(world.telemetry, connect=tuple(zenoh_connect))
         config = load_config(sitl_config(world, scenario_path, Path(out).resolve(),
                                          control_rate_hz=rate, extra=extra))
-        stop = asyncio.Event()
+        stop = stop or asyncio.Event()
         world_task = asyncio.create_task(world.run())
         daemon = asyncio.create_task(run_daemon(config, bus, stop))
         try:
