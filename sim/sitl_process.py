@@ -31,6 +31,7 @@ class SitlProcess:
     def __init__(self, args: list[str], output: Path) -> None:
         self.output = Path(output)
         self.output.parent.mkdir(parents=True, exist_ok=True)
+        self._terminated = False
         with open(self.output, "wb") as out:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "daemon.cli", "sitl", *args], cwd=ROOT,
@@ -64,13 +65,16 @@ class SitlProcess:
         return match.group(1)
 
     def terminate(self) -> None:
-        """SIGTERM to its process group (no wait)."""
-        if self.proc.poll() is None:
+        """SIGTERM to its process group, once (no wait): a second one could land after
+        the daemon stopped and its handler is gone, killing it mid-exit."""
+        if self.proc.poll() is None and not self._terminated:
+            self._terminated = True
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(self.proc.pid, signal.SIGTERM)
 
     def stop(self, timeout: float = 20.0) -> int:
-        """SIGTERM, then SIGKILL to the group after ``timeout`` s; its exit code."""
+        """SIGTERM (unless sent already), then SIGKILL to the group after ``timeout`` s;
+        its exit code."""
         self.terminate()
         try:
             return self.proc.wait(timeout=timeout)
