@@ -164,7 +164,8 @@ async def run_daemon(config: DaemonConfig, bus: Bus | None = None,
         with contextlib.suppress(RuntimeError, ValueError):  # not the main thread
             loop.add_signal_handler(sig, stop.set)
     config.state_dir.mkdir(parents=True, exist_ok=True)
-    recorder = Recorder(bus, RecorderConfig(config.log_dir))
+    vehicle_id = config.zenoh.vehicle_id if config.zenoh is not None else RecorderConfig.vehicle_id
+    recorder = Recorder(bus, RecorderConfig(config.log_dir, vehicle_id=vehicle_id))
     params = ParameterStore(config.state_dir, config_defaults(config))
     learner = LearnerService(bus, config.vessel, config.prior_std, config.state_dir, params)
     if config.mission is not None:
