@@ -16,12 +16,13 @@ coefficients live in the vessel file's `[plant]` table (see `vessels/icebreaker.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
+
+from algorithms.toml_file import parse_toml, read_toml
 
 PARAM_NAMES: tuple[str, ...] = ("a11", "b1", "a22", "a23", "b2", "a32", "a33", "b3", "fU", "fV")
 """Order of the parameter vector beta (thesis 4.4)."""
@@ -235,16 +236,11 @@ def load_vessel(path_or_name: str | Path = "icebreaker") -> VesselModel:
         resource = resources.files("algorithms") / "vessels" / f"{path_or_name}.toml"
         if not resource.is_file():
             raise ModelError(f"no vessel file '{path_or_name}' and no built-in vessel by that name")
-        text, where = resource.read_text(), f"vessel '{path_or_name}'"
+        where = f"vessel '{path_or_name}'"
+        data = parse_toml(resource.read_text(), where, ModelError)
     else:
-        try:
-            text, where = path.read_text(), str(path)
-        except OSError as exc:
-            raise ModelError(f"cannot read vessel file {path}: {exc.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ModelError(f"{where}: not valid TOML ({exc})") from None
+        where = str(path)
+        data = read_toml(path, "vessel", ModelError)
     try:
         return vessel_from_dict(data, where)
     except TypeError as exc:

@@ -24,7 +24,6 @@ is a ScenarioError naming the file and key.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -33,6 +32,7 @@ from shapely.geometry import Polygon
 
 from algorithms.maneuvers import Plan, PlanItem, Trim, build_plan, trim_library
 from algorithms.model import PARAM_INDEX, ActuatorLimits, ModelError, VesselModel, load_vessel
+from algorithms.toml_file import read_toml
 
 
 class ScenarioError(ValueError):
@@ -161,12 +161,5 @@ def scenario_from_dict(data: dict, where: str, base: Path) -> Scenario:
 def load_scenario(path: str | Path) -> Scenario:
     """Read and validate a scenario TOML file."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ScenarioError(f"cannot read scenario file {path}: {exc.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML ({exc})") from None
+    data = read_toml(path, "scenario", ScenarioError)
     return scenario_from_dict(data, str(path), path.parent)

@@ -9,13 +9,13 @@ are degrees.
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from algorithms.model import PARAM_INDEX, ModelError, VesselModel, load_vessel
 from algorithms.scenario import Scenario, ScenarioError, load_scenario
+from algorithms.toml_file import read_toml
 from daemon.errors import UserError
 from daemon.mavlink_link import MavlinkConfig, SigningKeyError, load_signing_key
 from daemon.mavlink_streams import DEFAULT_RATES_HZ, Origin
@@ -441,12 +441,5 @@ def config_from_dict(data: dict, path: Path) -> DaemonConfig:
 def load_config(path: str | Path) -> DaemonConfig:
     """Read and validate the daemon's TOML configuration."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"cannot read config file {path}: {exc.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    data = read_toml(path, "config", ConfigError)
     return config_from_dict(data, path.resolve())

@@ -65,14 +65,11 @@ class CompassTwin:
     @property
     def path(self) -> str:
         """The port the driver opens (plugged on first access)."""
-        if not self.device.plugged:
-            self.device.plug()
-        return self.device.path
+        return self.device.ensure_plugged()
 
     async def run(self) -> None:
         """Emit words and answer commands until cancelled."""
-        if not self.device.plugged:
-            self.device.plug()
+        self.device.ensure_plugged()
         async with asyncio.TaskGroup() as group:
             group.create_task(self._emit())
             group.create_task(self._answer())

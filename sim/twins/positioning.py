@@ -55,14 +55,11 @@ class PositioningTwin:
     @property
     def path(self) -> str:
         """The port the driver opens (plugged on first access)."""
-        if not self.device.plugged:
-            self.device.plug()
-        return self.device.path
+        return self.device.ensure_plugged()
 
     async def run(self) -> None:
         """Emit one ping per period until cancelled."""
-        if not self.device.plugged:
-            self.device.plug()
+        self.device.ensure_plugged()
         loop = asyncio.get_running_loop()
         next_t = loop.time()
         while True:

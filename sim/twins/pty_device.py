@@ -51,6 +51,12 @@ class PtyDevice:
         self._plugged.set()
         return self.path
 
+    def ensure_plugged(self) -> str:
+        """Plug a pty unless one is open; return :attr:`path` (a twin's port on first use)."""
+        if not self.plugged:
+            self.plug()
+        return self.path
+
     def unplug(self) -> None:
         """Close the pty: the driver's next read of the slave fails with EIO."""
         master, slave = self._master, self._slave
