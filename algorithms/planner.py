@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from shapely.geometry import Polygon
 
-from algorithms.collision import forward_sample_time, leg_with_gates, plan_collision_probability
-from algorithms.control import design_controller
+from algorithms.collision import leg_with_gates, optimal_sample_time, plan_collision_probability
+from algorithms.control import Controller, design_controller
 from algorithms.error_stats import (
     HEADING,
     LINEARIZATIONS,
@@ -38,6 +38,7 @@ from algorithms.error_stats import (
 )
 from algorithms.heuristic import Heuristic, corner_waypoints
 from algorithms.maneuvers import (
+    POSITION_FEEDBACK,
     TRIM_GRID,
     Maneuver,
     Plan,
@@ -180,7 +181,8 @@ class _Search:
     problem: PlanningProblem
     time_only: bool
     trims: dict = field(init=False)
-    dyn: dict[tuple[str, bool], ManeuverDynamics] = field(init=False)
+    controllers: dict[str, Controller] = field(init=False)
+    dyn: dict[str, ManeuverDynamics] = field(init=False)
     obstacles: ObstacleMap = field(init=False)
     heuristic: Heuristic = field(init=False)
     dt_obs: float = field(init=False)
@@ -189,16 +191,17 @@ class _Search:
     def __post_init__(self) -> None:
         p = self.problem
         self.trims = trim_library(p.vessel, p.U, p.R)
-        self.dyn = {}
-        for letter, trim in [*self.trims.items(), ("w", self.trims["b"])]:
-            feedback = letter in "abcw"
-            ctrl = design_controller(p.vessel, trim.nu, feedback)
-            self.dyn[letter] = maneuver_dynamics(p.vessel, ctrl, p.vessel.W_nu)
+        self.controllers = {
+            letter: design_controller(p.vessel, trim.nu, letter in POSITION_FEEDBACK)
+            for letter, trim in self.trims.items()}
+        self.controllers["w"] = self.controllers["b"]  # the waypoint leg flies trim b
+        self.dyn = {letter: maneuver_dynamics(p.vessel, ctrl, p.vessel.W_nu)
+                    for letter, ctrl in self.controllers.items()}
         self.obstacles = ObstacleMap(tuple(p.obstacles))
         waypoints = corner_waypoints(self.obstacles, p.offset, p.footprint.width)
         self.heuristic = Heuristic(self.obstacles, 0.5 * p.footprint.width, waypoints, p.goal,
                                    p.goal_tolerance, p.U, p.cw)
-        self.dt_obs = forward_sample_time(p.vessel, p.U)
+        self.dt_obs = optimal_sample_time(self.dyn["b"].A0, self.dyn["b"].W)  # (3.142)
         self.f_global = np.array([p.vessel.param("fU"), p.vessel.param("fV")])
 
     @property
@@ -330,8 +333,7 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
     start_nu = search.trims[problem.start_letter].nu
     nodes = [_Node(-1, (), np.asarray(problem.start, float), start_nu, np.zeros(6),
                    np.zeros((6, 6)), 0.0, 0.0, 0.0)]
-    h_of = [h0]
-    pending: list[tuple[int, tuple[Maneuver, ...], float, np.ndarray]] = []
+    pending: list[tuple[int, tuple[Maneuver, ...], float, np.ndarray, float]] = []
     queue: list[tuple[float, int, bool, int]] = [(h0, 0, True, 0)]
     order = itertools.count(1)
     tree: list[np.ndarray] = []
@@ -341,7 +343,9 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
     while queue:
         _, _, evaluated, i = heapq.heappop(queue)
         if not evaluated:
-            parent_id, ms, h, end = pending[i]
+            parent_id, ms, h, end, g_low = pending[i]
+            if best.get(_cell(end, ms[-1].nu_r, problem), math.inf) <= g_low:
+                continue  # a cheaper node reached its cell while it waited
             n = search.evaluate(parent_id, nodes[parent_id], ms, end)
             if n is None:
                 continue
@@ -351,11 +355,12 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
                 continue
             best[key] = g
             nodes.append(node)
-            h_of.append(h)
             tree.append(path[:, :2])
             heapq.heappush(queue, (_f(node, h, time_only), next(order), True, len(nodes) - 1))
             continue
         node = nodes[i]
+        if i > 0 and best[_cell(node.pose, node.nu, problem)] < node.cost(time_only):
+            continue  # dominated by a cheaper node that reached its cell after it
         if i > 0 and np.hypot(*(node.pose[:2] - goal)) <= problem.goal_tolerance:
             return _result(search, nodes, i, iterations, tree, t0)
         if iterations >= problem.max_iterations:
@@ -373,7 +378,7 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
             key = _cell(end, ms[-1].nu_r, problem)
             if not math.isfinite(g_low + hn) or best.get(key, math.inf) <= g_low:
                 continue
-            pending.append((i, ms, float(hn), end))
+            pending.append((i, ms, float(hn), end, g_low))
             f_low = g_low + hn if time_only else (T_cost + hn) / p_clear
             heapq.heappush(queue, (f_low, next(order), False, len(pending) - 1))
     raise NoPlanError("unreachable", "no plan: every branch of the search collides "
@@ -392,12 +397,14 @@ def _result(search: _Search, nodes: list[_Node], i: int, iterations: int,
     p = search.problem
     chosen = _plan_of(nodes, i, p, search.trims)
     node = nodes[i]
+    controllers = tuple(search.controllers[m.letter] for m in chosen.maneuvers)
     if search.time_only:
         p_hit = plan_collision_probability(chosen, p.vessel, search.obstacles, p.footprint,
-                                           dt_obs=search.dt_obs, linearize=p.linearize)
+                                           dt_obs=search.dt_obs, controllers=controllers,
+                                           linearize=p.linearize)
     else:
         p_hit = float(-math.expm1(node.log_clear))
-    prediction = predict(chosen, p.vessel)
+    prediction = predict(chosen, p.vessel, controllers=controllers)
     return PlanResult(
         plan=chosen,
         duration=chosen.duration,
