@@ -347,6 +347,33 @@ def _remainder(nu_r: np.ndarray, mean: np.ndarray, f_ref: np.ndarray) -> np.ndar
     ])
 
 
+def _gaussian_correction(nu_r: np.ndarray, mean: np.ndarray, cov: np.ndarray, f_ref: np.ndarray
+                         ) -> np.ndarray:
+    """E[g(e)] - g(E[e]) for the terms g of the exact error dynamics that are nonlinear in
+    the error (the rotations by psi_e of the velocity and of the force; see ``_jacobian``),
+    with e ~ N(mean, cov).
+
+    For jointly normal (x, psi), E[x e^{i psi}] = (E[x] + i Cov(x, psi)) E[e^{i psi}] and
+    E[e^{i psi}] = e^{i mu - sigma^2 / 2} (Stein's lemma), so the expectation is exact. The
+    heading spread shortens the mean velocity along the reference (cos psi_e < 1 on average)
+    and a surge error correlated with heading error drifts the mean across it: terms of the
+    second order that (3.74), propagating the mean alone, drops; the Monte Carlo of the
+    nonlinear plant shows them in the cross-track mean of every turn.
+    """
+    mu, var = float(mean[HEADING]), float(cov[HEADING, HEADING])
+    k = math.exp(-0.5 * var)
+    c, s = math.cos(mu), math.sin(mu)
+    u, v = float(nu_r[0] + mean[0]), float(nu_r[1] + mean[1])
+    cu, cv = float(cov[0, HEADING]), float(cov[1, HEADING])
+    fx, fy = float(f_ref[0]), float(f_ref[1])
+    out = np.zeros(6)
+    out[0] = (k - 1.0) * (c * fx + s * fy)
+    out[1] = (k - 1.0) * (-s * fx + c * fy)
+    out[ALONG] = (k - 1.0) * (c * u - s * v) - k * (s * cu + c * cv)
+    out[CROSS] = (k - 1.0) * (s * u + c * v) + k * (c * cu - s * cv)
+    return out
+
+
 def _batch_covariance_steps(
     A: np.ndarray, W: np.ndarray, h: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -530,6 +557,7 @@ def _step(
     large = abs(mean[HEADING]) > RELINEARIZE_HEADING or max(abs(mean[0]), abs(mean[1])) > (
         RELINEARIZE_SPEED
     )
+    start_mean, start_cov = mean, cov
     if linearize == "reference" or not large:
         M, Phi, Qd = dyn.cached_step(h)
         g = np.zeros(6)
@@ -542,7 +570,14 @@ def _step(
     else:
         mean = _midpoint_step(dyn, m, mean, tau, h, f_global)[0]
         Phi, Qd = dyn.cached_step(h)[1:]
-    return mean, Phi @ cov @ Phi.T + Qd
+    cov = Phi @ cov @ Phi.T + Qd
+    if linearize == "mean":
+        # the second-order terms as a forcing held over the step, at its average error
+        f_mid = _force_in_reference(f_global, m.start[2] + m.nu_r[2] * (tau + 0.5 * h))
+        forcing = _gaussian_correction(m.nu_r, 0.5 * (start_mean + mean),
+                                       0.5 * (start_cov + cov), f_mid)
+        mean = mean + dyn.cached_integrator(h)[1] @ forcing
+    return mean, cov
 
 
 def predict(

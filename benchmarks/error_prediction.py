@@ -6,6 +6,11 @@ the worst disagreement of each error component, and the speed ratio measured in 
 process. Then the same plan on the vessel's real actuator (thrust limit, 95 deg/s servo),
 which the predictions do not model.
 
+Sensitivity rows: the plant with twice its quadratic drag (the model error the prediction
+tolerates), without it, and with the controller at 50 Hz instead of the daemon's 10 Hz
+(the prediction is continuous-time: the zero-order hold's lag shows in the heading mean of
+the start from rest).
+
     .venv/bin/python benchmarks/error_prediction.py [RUNS]      (default 10000)
 """
 
@@ -24,6 +29,7 @@ from algorithms.scenario import load_scenario
 from sim.montecarlo import run_plan
 from sim.validation import COMPONENTS, compare
 
+DRAG = ("du2", "dv2", "dvr", "drv", "dr2")
 CASES = [
     ("scenarios/eccbaw.toml", "eccbaw"),
     ("scenarios/reverse.toml", "ehhdhh"),
@@ -40,6 +46,12 @@ def time_prediction(plan, vessel, controllers, repeats: int = 30) -> float:
         predict(plan, vessel, controllers=controllers)
         times.append(time.perf_counter() - t0)
     return float(np.median(times))
+
+
+def with_drag(vessel, scale: float):
+    """The vessel with its plant's quadratic drag coefficients scaled by ``scale``."""
+    p = vessel.plant
+    return replace(vessel, plant=replace(p, **{k: scale * getattr(p, k) for k in DRAG}))
 
 
 def report(pred, mc, label: str) -> None:
@@ -64,11 +76,13 @@ def main(runs: int) -> None:
         print(f"\n{scenario.name}: {format_plan(plan)} ({plan.duration:.1f} s)")
         report(pred, mc, "prediction")
         report(thesis, mc, "thesis linearisation")
-        linear = replace(vessel, plant=replace(vessel.plant, du2=0.0, dv2=0.0, dvr=0.0, drv=0.0,
-                                               dr2=0.0))
-        mc_lin = run_plan(plan, ctrls, linear, runs=runs, samples=(pred.maneuver, pred.tau),
-                          seed=7)
-        report(pred, mc_lin, "vs plant w/o quad drag")
+        for scale, label in ((2.0, "plant drag x2 (+10%)"), (0.0, "plant w/o quad drag")):
+            mc_drag = run_plan(plan, ctrls, with_drag(vessel, scale), runs=runs,
+                               samples=(pred.maneuver, pred.tau), seed=7)
+            report(pred, mc_drag, label)
+        mc_fast = run_plan(plan, ctrls, vessel, runs=runs, samples=(pred.maneuver, pred.tau),
+                           seed=7, control_dt=0.02)
+        report(pred, mc_fast, "control at 50 Hz")
         print(f"  prediction {1e3 * t_pred:.1f} ms, {runs}-run Monte Carlo {mc.wall_time_s:.1f} s:"
               f" ratio {mc.wall_time_s / t_pred:,.0f}x")
         real = replace(vessel, limits=load_vessel().limits)

@@ -11,6 +11,9 @@ from scipy.integrate import solve_ivp
 from algorithms.control import ControlError, design_controller
 from algorithms.error_stats import (
     ALONG,
+    CROSS,
+    HEADING,
+    _gaussian_correction,
     covariance_at,
     covariance_propagator,
     maneuver_dynamics,
@@ -113,14 +116,41 @@ def test_termination_zeroes_along_track_and_keeps_covariance_positive():
 
 
 def test_mean_linearisation_agrees_with_reference_when_errors_are_small():
-    # Starting underway on the straight trim, the mean error stays at zero: both modes
-    # are the same linear system.
+    # Starting underway on the straight trim the reference mean stays at zero; the mean of
+    # "mean" moves only by the second-order drift of the heading spread and its correlation
+    # with sway (the Monte Carlo shows the same few mm ahead), which shifts each switch a
+    # little (the covariance then differs by up to about 3%).
     start, items = parse_plan("bbbb")
     plan = build_plan(items, np.zeros(3), TRIMS, trim_duration=5.0, start_letter=start)
     a = predict(plan, MODEL, linearize="reference")
     b = predict(plan, MODEL, linearize="mean")
-    assert a.cov == pytest.approx(b.cov, rel=1e-9, abs=1e-15)
-    assert np.abs(b.mean).max() < 1e-12
+    assert a.cov == pytest.approx(b.cov, rel=0.05, abs=1e-9)
+    assert np.abs(a.mean).max() < 1e-12
+    assert 0.0 < np.abs(b.mean[:, ALONG]).max() < 0.01  # m
+
+
+def test_second_order_mean_terms_are_the_gaussian_expectation():
+    # E[g(e)] - g(E[e]) of the rotation terms, against 400,000 samples of the exact
+    # reference-local kinematics and force rotation (see _jacobian).
+    rng = np.random.default_rng(3)
+    nu_r, f_ref = np.array([0.15, 0.002, 0.157]), np.array([0.004, -0.003])
+    mean = np.array([-0.02, 0.01, 0.0, 0.05, -0.03, 0.2])
+    L = rng.normal(size=(6, 6)) * 0.08
+    cov = L @ L.T + np.diag([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 0.04])
+    e = rng.multivariate_normal(mean, cov, size=400_000)
+
+    def exact(e):
+        u, v, psi = nu_r[0] + e[..., 0], nu_r[1] + e[..., 1], e[..., HEADING]
+        c, s = np.cos(psi), np.sin(psi)
+        return np.stack([c * f_ref[0] + s * f_ref[1], -s * f_ref[0] + c * f_ref[1],
+                         c * u - s * v, s * u + c * v], axis=-1)
+
+    got = _gaussian_correction(nu_r, mean, cov, f_ref)[[0, 1, ALONG, CROSS]]
+    sample = exact(e)
+    want = sample.mean(axis=0) - exact(mean)
+    se = sample.std(axis=0) / math.sqrt(len(e))
+    assert np.all(np.abs(got - want) < 4 * se)
+    assert np.abs(got[2:]).min() > 10 * se[2:].max()  # the terms are not negligible here
 
 
 def test_a_vessel_that_cannot_be_stabilised_is_refused():

@@ -1,9 +1,9 @@
 """The predicted error statistics against a Monte Carlo of the nonlinear plant.
 
 The benchmark (benchmarks/error_prediction.py, 10,000 runs) measured the worst
-disagreement over each plan: cross-track sd within 5.3%, cross-track mean within 0.16 sd,
-heading sd within 7%. With N = 1,000 runs a sample sd has relative standard error
-1/sqrt(2N) = 2.2% and a sample mean 1/sqrt(N) = 3.2% of the sd, so the tolerances below
+disagreement over each plan: cross-track sd within 3.3%, cross-track mean within 0.08 sd,
+heading sd within 5.5%. With N = 2,000 runs a sample sd has relative standard error
+1/sqrt(2N) = 1.6% and a sample mean 1/sqrt(N) = 2.2% of the sd, so the tolerances below
 are the measured worst case plus three standard errors: a regression of the prediction
 fails them, sampling noise does not.
 """
@@ -18,10 +18,10 @@ from algorithms.scenario import load_scenario
 from sim.montecarlo import run_plan
 from sim.validation import compare
 
-RUNS = 1000
-CROSS_SD_TOL = 0.053 + 3 * 0.022
-CROSS_MEAN_TOL = 0.16 + 3 * 0.032
-HEADING_SD_TOL = 0.078 + 3 * 0.022
+RUNS = 2000
+CROSS_SD_TOL = 0.033 + 3 * 0.016
+CROSS_MEAN_TOL = 0.08 + 3 * 0.022
+HEADING_SD_TOL = 0.055 + 3 * 0.016
 
 
 @pytest.mark.slow
