@@ -306,7 +306,7 @@ def nominal_constraints(
     S, k = len(poses), len(obstacles.polygons)
     corners = footprint.corners(poses)
     dist, direction, point = obstacles.nearest_points(np.concatenate(
-        [footprint.hulls(poses), shapely.points(corners.reshape(-1, 2))]))
+        [shapely.polygons(corners), shapely.points(corners.reshape(-1, 2))]))
     d = np.concatenate([dist[:S], dist[S:].reshape(S, 4 * k)], axis=1)
     u = np.concatenate([direction[:S], direction[S:].reshape(S, 4 * k, 2)], axis=1)
     arm = np.concatenate([point[:S], point[S:].reshape(S, 4 * k, 2)], axis=1) - poses[:, None, :2]
@@ -350,9 +350,9 @@ def hull_constraints(
     # No hull point is nearer an obstacle than the centre less the half diagonal.
     if not np.any(obstacles.distance(pose[:2]) <= reach + half_diagonal):
         return _NO_CONSTRAINTS
-    corners = footprint.corners(pose)[0]
+    corners = footprint.corners(pose)
     dist, direction, point = obstacles.nearest_points(np.concatenate(
-        [footprint.hulls(pose), shapely.points(corners)]))
+        [shapely.polygons(corners), shapely.points(corners[0])]))
     near = np.flatnonzero(dist[0] <= reach)
     if near.size == 0:
         return _NO_CONSTRAINTS
@@ -368,26 +368,27 @@ def hull_constraints(
     h[:, HEADING] = u[:, 1] * arm[:, 0] - u[:, 0] * arm[:, 1]
     hS = h @ cov
     V = (hS * h).sum(axis=1)
-    cross = hS @ h.T
-    sd = np.sqrt(np.maximum(V, 0.0))
+    far = d > REACH_SD * np.sqrt(np.maximum(V, 0.0))
+    cross, var = (hS @ h.T).tolist(), V.tolist()
+    order = np.argsort(d, kind="stable")
     keep: list[int] = []
-    for i in np.argsort(d, kind="stable").tolist():
-        if d[i] > REACH_SD * sd[i]:
-            continue
-        if keep and _implied(cross[i, keep], V[i] * V[keep]):
-            continue
-        keep.append(i)
+    for i in order[~far[order]].tolist():
+        if not (keep and _implied(cross[i], var, i, keep)):
+            keep.append(i)
     return h[keep], h[keep] @ mean + d[keep]
 
 
 _NO_CONSTRAINTS = (np.zeros((0, 6)), np.zeros(0))
 
 
-def _implied(cross: np.ndarray, var_products: np.ndarray) -> bool:
-    """Whether any correlation cross / sqrt(var_products) exceeds IMPLIED_CORRELATION."""
-    if np.any(var_products < 0.0):
+def _implied(cross: list[float], var: list[float], i: int, keep: list[int]) -> bool:
+    """Whether output i's correlation with any kept output exceeds IMPLIED_CORRELATION
+    (``cross`` is row i of the outputs' covariance, ``var`` their variances)."""
+    products = [var[i] * var[k] for k in keep]
+    if min(products) < 0.0:
         raise ValueError("a gate output has negative variance")
-    return bool(np.any(cross > IMPLIED_CORRELATION * np.sqrt(var_products)))
+    return any(cross[k] > IMPLIED_CORRELATION * math.sqrt(p)
+               for k, p in zip(keep, products, strict=True))
 
 
 IMPLIED_CORRELATION = 0.99
