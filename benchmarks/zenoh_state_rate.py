@@ -1,17 +1,20 @@
 """State over zenoh to another process: loss, latency and queryable round trips.
 
-A vehicle in another process publishes ``usv/<id>/state``: by default the telemetry
-tests' boat with its ZenohLink (at the control rate); with ``--sitl`` the real daemon, a
-``usv sitl --speed 1`` subprocess flying one mission of the scenario and then holding
-(planning, driving and HOLD all in the window), which publishes one state per fused
-measurement; ``--both`` runs one after the other. This process subscribes for
-``--seconds`` (60) from the first state received, counts what arrived against what was
-sent (the boat: the stamps expected at the control rate; the daemon: the state messages
-of its own MCAP log), and measures publish-to-receive latency (at speed 1 both sides use
-CLOCK_MONOTONIC) and, once a second, the first-reply time of every queryable: status,
-params, model, plan, and cmd/** (an unknown command, refused without side effects). An
-error reply ("no plan yet") counts as an answer. Exit code 1 if loss >= 1%, a query went
-unanswered or a first reply took 100 ms or more.
+A vehicle in another process publishes ``usv/<id>/state`` at the control rate, one per
+tick stamped with it: by default the telemetry tests' boat with its ZenohLink; with
+``--sitl`` the real daemon, a ``usv sitl --speed 1`` subprocess flying one mission of the
+scenario and then holding (planning, driving and HOLD all in the window), whose control
+loop publishes the estimator's latest fused estimate predicted to each tick; ``--both``
+runs one after the other. This process subscribes for ``--seconds`` (60) from the first
+state received and counts what arrived against the control ticks (the stamps expected at
+``--rate`` over the span, and the ticks missing from the gaps in the stamp sequence); for
+the daemon it also cross-checks against the state messages of its own MCAP log (what it
+published) and reports the rate of its per-measurement ``estimate``. It measures
+publish-to-receive latency (at speed 1 both sides use CLOCK_MONOTONIC) and, once a
+second, the first-reply time of every queryable: status, params, model, plan, and cmd/**
+(an unknown command, refused without side effects). An error reply ("no plan yet")
+counts as an answer. Exit code 1 if loss >= 1% (against the ticks, or against the log),
+a query went unanswered or a first reply took 100 ms or more.
 Run by hand: ``.venv/bin/python benchmarks/zenoh_state_rate.py [--sitl | --both]
 [--seconds 60] [--rate 10]``.
 """
@@ -91,28 +94,33 @@ def measure(endpoint: str, vehicle: str, seconds: float, alive) -> Measured:
     return m
 
 
-def report(title: str, m: Measured, rate: float, published: list[int] | None = None) -> bool:
-    """Print the results; True if they meet the issue's bar. ``published``: the stamps the
-    vehicle published (its log); without them, the stamps expected at ``rate``."""
+def report(title: str, m: Measured, rate: float, published: list[int] | None = None,
+           estimates: list[int] | None = None) -> bool:
+    """Print the results; True if they meet the issue's bar. Loss is counted against the
+    control ticks at ``rate``; ``published``: the state stamps the vehicle logged (its
+    MCAP), cross-checked too; ``estimates``: its ``estimate`` stamps, whose rate is shown."""
     stamps = np.array(sorted(set(m.stamps)))
     span_s = (stamps[-1] - stamps[0]) / 1e9
     gaps = np.diff(stamps) / 1e9
     print(f"== {title}")
-    if published is None:
-        expected = round(span_s * rate) + 1
-        loss = 1.0 - len(stamps) / expected
-        missed = int(np.sum(np.maximum(np.round(gaps * rate) - 1, 0)))
-        print(f"state at {rate:g} Hz for {span_s:.1f} s: {len(stamps)} of {expected} received, "
-              f"loss {100 * loss:.2f}% (stamp gaps: {missed} missing, largest "
-              f"{1e3 * gaps.max():.0f} ms)")
-    else:
+    expected = round(span_s * rate) + 1
+    loss = 1.0 - len(stamps) / expected
+    missed = int(np.sum(np.maximum(np.round(gaps * rate) - 1, 0)))
+    print(f"state at {rate:g} Hz for {span_s:.1f} s: {len(stamps)} of {expected} control ticks "
+          f"received, loss {100 * loss:.2f}% (stamp gaps: {missed} ticks missing; median "
+          f"{1e3 * np.median(gaps):.1f} ms, min {1e3 * gaps.min():.1f}, largest "
+          f"{1e3 * gaps.max():.1f} ms)")
+    if published is not None:
         window = {t for t in published if stamps[0] <= t <= stamps[-1]}
         lost = window - set(stamps.tolist())
-        loss = len(lost) / len(window)
-        print(f"state for {span_s:.1f} s: {len(window) - len(lost)} of the {len(window)} the "
-              f"daemon published (its MCAP log) received, loss {100 * loss:.2f}%; published "
-              f"at {len(window) / span_s:.2f} Hz (control rate {rate:g} Hz), gaps median "
-              f"{1e3 * np.median(gaps):.0f} ms, largest {1e3 * gaps.max():.0f} ms")
+        log_loss = len(lost) / max(len(window), 1)
+        loss = max(loss, log_loss)
+        print(f"  cross-check: {len(window) - len(lost)} of the {len(window)} states the daemon "
+              f"logged (its MCAP) received, loss {100 * log_loss:.2f}%")
+    if estimates is not None:
+        fused = [t for t in estimates if stamps[0] <= t <= stamps[-1]]
+        print(f"  its estimator's estimate (per fused measurement, bus and MCAP only): "
+              f"{len(fused) / span_s:.2f} Hz")
     lat_ms = np.array(m.latencies_ns[1:]) / 1e6
     print(f"latency ms: p50 {np.percentile(lat_ms, 50):.3f}  p99 {np.percentile(lat_ms, 99):.3f}"
           f"  max {lat_ms.max():.3f}")
@@ -171,17 +179,24 @@ def run_sitl(seconds: float, rate: float) -> bool:
         flown = sitl.text()  # its mission summary, printed as it stopped
         logs = [read_log(f) for f in sorted((Path(tmp) / "out" / "log").glob("*.mcap"))]
     published = [msg["t_ns"] for log in logs for msg in log.topics.get("state", [])]
+    estimates = [msg["t_ns"] for log in logs for msg in log.topics.get("estimate", [])]
     ok = report("usv sitl --speed 1 (the real daemon, one mission then HOLD)", m, rate,
-                published)
+                published, estimates)
     t0, t1 = min(m.stamps), max(m.stamps)
-    modes, plans = [], 0
+    modes, plans, alarms = [], set(), []
     for log in logs:
         for msg in log.topics.get("mode", []):
             if t0 <= msg["t_ns"] <= t1 and (not modes or modes[-1][1] != msg["mode"]):
                 modes.append(((msg["t_ns"] - t0) / 1e9, msg["mode"]))
-        plans += sum(t0 <= msg["t_ns"] <= t1 for msg in log.topics.get("plan", []))
+        # a file starts with the latest values: the same plan may be in two files
+        plans |= {msg["t_ns"] for msg in log.topics.get("plan", []) if t0 <= msg["t_ns"] <= t1}
+        alarms += [f"{(e['t_ns'] - t0) / 1e9:.1f} s {e['severity']} [{e['source']}] {e['text']}"
+                   for e in log.topics.get("events", [])
+                   if t0 <= e["t_ns"] <= t1 and e["severity"] != "INFO"]
     print("  in the window: modes " + " -> ".join(f"{mode} at {t:.1f} s" for t, mode in modes)
-          + f"; {plans} plan(s) published")
+          + f"; {len(plans)} plan(s) published")
+    for line in dict.fromkeys(alarms):  # the same message once (recorded in two files)
+        print(f"  event at {line}")
     outcome = [line.strip() for line in flown.splitlines()
                if line.lstrip().startswith("outcome")]
     print("  " + (outcome[0] if outcome else "mission still running when the window ended"))

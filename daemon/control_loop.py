@@ -2,8 +2,12 @@
 
 Scheduled against absolute deadlines t0 + k T on the injected clock, so it never drifts; a
 period that ends after the next deadline is an overrun (counted, the missed deadlines
-skipped). Each period it reads the latest estimate (moved to now with the model's mean),
-the RC and the sensors' ages, lets ``daemon.modes`` decide the mode, and then:
+skipped). Each period it predicts the estimator's latest fused estimate (topic
+``estimate``) to the tick time with the model in force and the thrust applied, and
+publishes that on ``state`` stamped with the tick: ``state`` is the control-rate state
+(nothing is published on it before the first estimate). It reads the RC and the sensors'
+ages, lets ``daemon.modes`` decide the mode (its uncertainty failsafe on the fused
+estimate's standard deviations, as the estimator left them), and then:
 
 * MANUAL: throttle and azimuth from the sticks;
 * HOLD: zero throttle, azimuth held;
@@ -209,7 +213,9 @@ class ControlLoop:
                                                                 value.controllers)
 
     def _estimate(self, now: int) -> Estimate | None:
-        latest = self.bus["state"].latest
+        """The latest fused estimate predicted to ``now``, also published on ``state``
+        (None, and nothing published, before the first estimate)."""
+        latest = self.bus["estimate"].latest
         if latest is None:
             return None
         s: VehicleState = latest.value
@@ -219,17 +225,22 @@ class ControlLoop:
         if out is not None:
             thrust = out.value.throttle * float(self.limits.thrust_max)
             force = thrust * np.array([math.cos(out.value.azimuth), math.sin(out.value.azimuth)])
-        return predict(est, self.vessel, force, now / 1e9, self.noise)
+        est = predict(est, self.vessel, force, now / 1e9, self.noise)
+        x = est.x.tolist()
+        self.bus["state"].publish(VehicleState(
+            now, (x[0], x[1], x[2]), (x[3], x[4], x[5]), tuple(est.P.ravel().tolist()),
+            est.position_std(), est.heading_std(), s.heading_rejected, s.position_rejected))
+        return est
 
     def _health(self, now: int) -> Health:
         def age(name: str) -> float | None:
             latest = self.bus[name].latest
             return None if latest is None else (now - latest.value.t_ns) / 1e9
 
-        state = self.bus["state"].latest
+        fused = self.bus["estimate"].latest  # not ``state``: that is this loop's output
         return Health(age("heading"), age("position"),
-                      state.value.position_std if state else None,
-                      state.value.heading_std if state else None)
+                      fused.value.position_std if fused else None,
+                      fused.value.heading_std if fused else None)
 
     def _request_plan(self, now: int, estimate: Estimate | None) -> None:
         self.request_id += 1

@@ -1,4 +1,4 @@
-"""The estimator task: compass headings and position fixes in, the vehicle state out.
+"""The estimator task: compass headings and position fixes in, the fused estimate out.
 
 It runs ``algorithms.estimator`` on the model in force (the learned beta from the ``model``
 topic) with the thrust the output driver actually applied as the input: each actuator
@@ -6,6 +6,11 @@ output moves the filter to its time stamp and sets the force from then on, so th
 is piecewise constant exactly as sent. Each measurement is predicted to and fused at its
 own stamp. After ``RESET_AFTER`` consecutive fixes rejected by the gate (the vessel was
 carried, or the filter diverged) the position is re-initialised from the fix.
+
+The result of every fused measurement is published on ``estimate`` (about 9.65 Hz with
+the compass at 8 Hz and fixes at 1.75 Hz, at irregular times); the control loop predicts
+the latest one to each of its ticks and publishes that on ``state``, the control-rate
+state the links and logs carry.
 """
 
 from __future__ import annotations
@@ -40,7 +45,8 @@ RESET_AFTER = 5
 
 
 class EstimatorTask:
-    """Holds the current Estimate; publishes a VehicleState after every fused measurement."""
+    """Holds the current Estimate; publishes it on ``estimate`` after every fused
+    measurement."""
 
     def __init__(self, bus: Bus, config: DaemonConfig, noise: EstimatorNoise | None = None):
         self.bus = bus
@@ -139,7 +145,7 @@ class EstimatorTask:
         assert est is not None
         pose = (float(est.x[0]), float(est.x[1]), float(est.x[2]))
         nu = (float(est.x[3]), float(est.x[4]), float(est.x[5]))
-        self.bus["state"].publish(VehicleState(
+        self.bus["estimate"].publish(VehicleState(
             int(est.t * 1e9), pose, nu, tuple(map(float, est.P.ravel())),
             est.position_std(), est.heading_std(), self.rejected["heading"],
             self.rejected["position"]))

@@ -31,10 +31,13 @@ class Severity(StrEnum):
 
 @dataclass(frozen=True)
 class VehicleState:
-    """The estimator's output at its last measurement: pose, body velocity, covariance.
+    """A state estimate at ``t_ns``: pose, body velocity, covariance.
 
-    ``cov`` is 6x6 row-major over [X, Y, psi, u, v, r]; the rejected counts are the
-    measurements the innovation gate refused since start.
+    On ``estimate`` it is the estimator's output at its last fused measurement; on
+    ``state`` that estimate predicted to a control tick by the control loop (stamped with
+    the tick, one per period: the control-rate state telemetry and logs show). ``cov`` is
+    6x6 row-major over [X, Y, psi, u, v, r] and the standard deviations are from it; the
+    rejected counts are the measurements the innovation gate refused since start.
     """
 
     t_ns: int
@@ -262,7 +265,8 @@ class LoopTiming:
 
 
 TOPICS: dict[str, type] = {
-    "state": VehicleState,  # estimator
+    "state": VehicleState,  # control loop: the estimate predicted to each tick
+    "estimate": VehicleState,  # estimator, per fused measurement
     "mode": ModeState,  # modes & failsafes
     "actuator": ActuatorCommand,  # control loop
     "health": Health,  # supervisor

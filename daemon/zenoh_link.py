@@ -1,7 +1,9 @@
 """The vehicle on a zenoh network (eclipse-zenoh 1.x): key expressions ``usv/<id>/<topic>``.
 
-* Published as they appear on the bus: ``state`` (every estimate, i.e. the control rate),
-  ``mode``, ``health``, ``events``, ``plan``, ``progress``, ``model``, ``mission``.
+* Published as they appear on the bus: ``state`` (the control loop's, one per control
+  tick, stamped with it), ``mode``, ``health``, ``events``, ``plan``, ``progress``,
+  ``model``, ``mission``. The estimator's per-measurement ``estimate`` stays on the bus
+  and in the MCAP log.
 * Queryables: ``status`` (VehicleStatus), ``params`` (ParameterTable), ``model``, ``plan``
   (the latest message; an error reply "no plan yet" before the first one).
 * Commands as queries with a payload on ``cmd/mission`` (Mission), ``cmd/mode``

@@ -60,10 +60,10 @@ async def _back_to_hold(world, bus):
     clock = world.clock
 
     def fresh():
-        heading, fix, state = (bus[n].latest for n in ("heading", "position", "state"))
-        now = clock.now_ns()
+        heading, fix, fused = (bus[n].latest for n in ("heading", "position", "estimate"))
+        now = clock.now_ns()  # the fused estimate's sd is what the uncertainty failsafe reads
         return (heading and fix and now - heading.value.t_ns < 0.5e9
-                and now - fix.value.t_ns < 1e9 and state.value.position_std < 0.03)
+                and now - fix.value.t_ns < 1e9 and fused.value.position_std < 0.03)
 
     await wait_for(fresh, clock, 30.0, "fresh sensors and a confident estimate")
 

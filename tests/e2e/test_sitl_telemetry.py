@@ -1,6 +1,6 @@
 """Telemetry on the real daemon in SITL, through the links its config starts: MAVSDK sees
-the vessel, zenoh carries its state at the control rate, and the mission's MCAP file has
-every topic and plots."""
+the vessel, zenoh carries its state (the control loop's, per tick) without loss, and the
+mission's MCAP file has every topic, the estimator's ``estimate`` too, and plots."""
 
 from __future__ import annotations
 
@@ -51,6 +51,7 @@ async def test_sitl_mission_seen_by_mavsdk_and_zenoh_and_logged(tmp_path) -> Non
                 assert ned.position.east_m == pytest.approx(-Y, abs=0.1)
                 summaries = await fly(world, bus, 1)
                 await asyncio.sleep(0.2)
+                fused = bus["estimate"].published
     finally:
         sdk.destroy()
     assert summaries[0].plan is not None
@@ -60,14 +61,15 @@ async def test_sitl_mission_seen_by_mavsdk_and_zenoh_and_logged(tmp_path) -> Non
     window = [t for t in sent if stamps[0] <= t <= stamps[-1]]
     missing = set(window) - set(stamps)
     assert len(window) > 200 and len(missing) < 0.01 * len(window)
+    assert fused > 0.8 * len(sent)  # the estimator's per-measurement output beside it
 
     files = sorted((tmp_path / "log").glob("*-mission.mcap"))
     assert len(files) == 1
     with open(files[0], "rb") as f:
         channels = {c.topic for c in make_reader(f).get_summary().channels.values()}
-    assert channels >= {"state", "mode", "actuator", "health", "events", "mission", "plan",
-                        "progress", "model", "heading", "position", "rc", "actuator_output",
-                        "plan_request", "learner", "mission_result", "timing"}
+    assert channels >= {"state", "estimate", "mode", "actuator", "health", "events", "mission",
+                        "plan", "progress", "model", "heading", "position", "rc",
+                        "actuator_output", "plan_request", "learner", "mission_result", "timing"}
     png = tmp_path / "mission.png"
     assert usv(["log", "plot", str(files[0]), "--out", str(png)]) == 0
     assert png.stat().st_size > 20_000
