@@ -67,6 +67,7 @@ class ModeManager:
     _gesture: tuple[str, int] | None = None
     _events: list[tuple[Severity, str]] = field(default_factory=list)
     _reported: set[str] = field(default_factory=set)
+    _rc_seen: bool = False
 
     # --- inputs outside the period (from the planner, the learner, the ground) ----------
 
@@ -125,6 +126,7 @@ class ModeManager:
                 self._switch = rc.switch
             switch_mode = Mode(self.rc.modes[rc.switch]) if rc.switch else None
             self._clear("rc_lost")
+            self._rc_seen = True
             self._arming_gesture(t_ns, rc, switch_mode)
         else:
             reason = rc.reason if rc is not None else "no RC receiver data"
@@ -190,7 +192,13 @@ class ModeManager:
         if self.failsafe == name and self.mode is Mode.HOLD:
             return
         self._reported.add(name)
-        self._events.append((Severity.CRITICAL, f"failsafe {name}: {reason} -> HOLD"))
+        if name == "rc_lost" and not self._rc_seen and self.mode is Mode.HOLD:
+            # start-up before the receiver's first frame: nothing was lost, but AUTO stays
+            # refused until the RC is there to take over
+            self._events.append((Severity.WARNING, f"no RC yet ({reason}): holding, AUTO "
+                                 "refused until the receiver is heard"))
+        else:
+            self._events.append((Severity.CRITICAL, f"failsafe {name}: {reason} -> HOLD"))
         self.failsafe = name
         self._latch(name)
         if self.mode is not Mode.HOLD:

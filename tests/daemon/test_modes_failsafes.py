@@ -14,8 +14,10 @@ import numpy as np
 import pytest
 
 from algorithms.learning import LearningData
+from daemon.config import load_config
 from daemon.handoff import ManeuverData
-from daemon.messages import Mode
+from daemon.messages import Mode, RcInput, Severity
+from daemon.modes import Health, ModeManager
 from drivers.rc import SwitchPosition
 from sim.sitl import arm, sitl_daemon, wait_for
 
@@ -214,3 +216,16 @@ async def test_too_uncertain_an_estimate_goes_to_hold(tmp_path):
         assert any("failsafe covariance" in t for t in texts), texts
         assert not any("positioning_stale" in t for t in texts), texts
 
+
+
+def test_no_rc_at_start_up_is_a_warning_but_losing_it_is_critical():
+    cfg = load_config(Path(__file__).parents[2] / "examples" / "usv.toml")
+    modes = ModeManager(cfg.rc, cfg.failsafe, 1.0, 1.0)
+    health = Health(0.1, 0.1, 0.1, 0.01)
+    first = modes.update(0, None, health)
+    assert [s for s, _ in first.events] == [Severity.WARNING]
+    assert "no RC yet" in first.events[0][1] and first.failsafe == "rc_lost"
+    assert "rc_lost" in (modes.command_mode(Mode.AUTO, "gcs") or "")  # still refused
+    modes.update(1, RcInput(1, True, switch="LOW"), health)
+    lost = modes.update(2, RcInput(2, False, reason="receiver failsafe flag"), health)
+    assert (Severity.CRITICAL, "failsafe rc_lost: receiver failsafe flag -> HOLD") in lost.events
