@@ -100,10 +100,13 @@ class ObstacleMap:
 
     def hull_hits(self, poses: np.ndarray, footprint: Footprint) -> np.ndarray:
         """Whether the hull at each pose (n, 3) touches any obstacle."""
-        poses = np.atleast_2d(poses)
+        return self.hulls_hit(footprint.corners(poses))
+
+    def hulls_hit(self, corners: np.ndarray) -> np.ndarray:
+        """Whether the hull with each set of corners (n, 4, 2) touches any obstacle."""
         if not self.polygons:
-            return np.zeros(len(poses), dtype=bool)
-        return shapely.intersects(footprint.hulls(poses), self.union)
+            return np.zeros(len(corners), dtype=bool)
+        return shapely.intersects(shapely.polygons(corners), self.union)
 
     def nearest_points(self, geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Distance (n, k) from each geometry to each obstacle, the unit direction (n, k, 2)

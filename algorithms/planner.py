@@ -45,6 +45,7 @@ from algorithms.maneuvers import (
     PlanError,
     PlanItem,
     build_plan,
+    motion_group,
     trim_library,
 )
 from algorithms.model import VesselModel
@@ -187,6 +188,7 @@ class _Search:
     heuristic: Heuristic = field(init=False)
     dt_obs: float = field(init=False)
     f_global: np.ndarray = field(init=False)
+    local_hulls: dict[tuple[str, float], np.ndarray] = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         p = self.problem
@@ -230,13 +232,22 @@ class _Search:
         return out
 
     def nominal_path(self, ms: tuple[Maneuver, ...]) -> np.ndarray | None:
-        """Reference poses along maneuvers ms every CHECK_STEP_S, or None where the hull
-        touches an obstacle on them."""
-        path = np.concatenate([
-            m.reference(np.linspace(0.0, m.duration,
-                                    max(2, math.ceil(m.duration / CHECK_STEP_S) + 1)))
-            for m in ms])
-        return None if self.obstacles.hull_hits(path, self.problem.footprint).any() else path
+        """Reference positions (n, 2) along maneuvers ms every CHECK_STEP_S, or None where
+        the hull touches an obstacle on them."""
+        points = np.concatenate([_moved(m.start, self._local_hulls(m)) for m in ms])
+        return None if self.obstacles.hulls_hit(points[:, 1:]).any() else points[:, 0]
+
+    def _local_hulls(self, m: Maneuver) -> np.ndarray:
+        """Reference position and hull corners (n, 5, 2) of maneuver m every CHECK_STEP_S in
+        its start pose's frame: the same for every maneuver of one trim and duration (3.20),
+        so computed once per search."""
+        key = (m.letter, m.duration)
+        if key not in self.local_hulls:
+            taus = np.linspace(0.0, m.duration, max(2, math.ceil(m.duration / CHECK_STEP_S) + 1))
+            delta = motion_group(m.nu_r, taus)
+            self.local_hulls[key] = np.concatenate(
+                [delta[:, None, :2], self.problem.footprint.corners(delta)], axis=1)
+        return self.local_hulls[key]
 
     def evaluate(self, parent_id: int, parent: _Node, ms: tuple[Maneuver, ...],
                  end: np.ndarray | None = None) -> tuple[_Node, np.ndarray] | None:
@@ -275,6 +286,16 @@ class _Search:
         return _Node(parent_id, ms, end, nu, mean, cov, T, T_cost, log_clear)
 
 
+def _moved(pose: np.ndarray, local: np.ndarray) -> np.ndarray:
+    """Points (..., 2) given in the frame of ``pose`` in the world frame."""
+    X, Y, psi = (float(x) for x in pose)
+    c, s = math.cos(psi), math.sin(psi)
+    out = np.empty_like(local)
+    out[..., 0] = X + c * local[..., 0] - s * local[..., 1]
+    out[..., 1] = Y + s * local[..., 0] + c * local[..., 1]
+    return out
+
+
 def _end(m: Maneuver) -> np.ndarray:
     """``m.end`` without the array overhead of ``Maneuver.reference``."""
     return np.array(reference_pose(m, m.duration))
@@ -293,12 +314,12 @@ def _check_endpoints(search: _Search) -> None:
 
 def _cell(pose: np.ndarray, nu: np.ndarray, problem: PlanningProblem) -> tuple:
     """The search cell of a plan's end: position on a grid of one hull width, heading in
-    15 degree sectors, and the reference velocity. Of the nodes inserted into one cell only
-    a cheaper one is kept (dominance pruning, not in Algorithm 8: without it the trims'
-    many orderings to nearly the same place flood the queue)."""
+    15 degree sectors, and the reference velocity (exactly one trim's). Of the nodes
+    inserted into one cell only a cheaper one is kept (dominance pruning, not in Algorithm
+    8: without it the trims' many orderings to nearly the same place flood the queue)."""
     w = problem.footprint.width
     sector = round(pose[2] / CELL_HEADING) % round(2 * math.pi / CELL_HEADING)
-    return (round(pose[0] / w), round(pose[1] / w), sector, *np.round(nu, 6))
+    return (round(pose[0] / w), round(pose[1] / w), sector, *nu.tolist())
 
 
 def _plan_of(nodes: list[_Node], i: int, problem: PlanningProblem, trims: dict) -> Plan:
@@ -355,7 +376,7 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
                 continue
             best[key] = g
             nodes.append(node)
-            tree.append(path[:, :2])
+            tree.append(path)
             heapq.heappush(queue, (_f(node, h, time_only), next(order), True, len(nodes) - 1))
             continue
         node = nodes[i]

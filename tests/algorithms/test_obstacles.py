@@ -40,3 +40,14 @@ def test_clearance_is_measured_from_the_hull_not_the_centre():
 def test_a_footprint_must_have_a_size():
     with pytest.raises(ValueError, match="positive"):
         Footprint(0.0, 0.25)
+
+
+def test_hull_contact_from_corners_is_the_contact_of_the_hull_at_the_poses():
+    fp = Footprint(1.25, 0.25)
+    rng = np.random.default_rng(3)
+    poses = np.column_stack([rng.uniform(0, 5, 200), rng.uniform(-2, 5, 200),
+                             rng.uniform(-math.pi, math.pi, 200)])
+    hits = MAP.hull_hits(poses, fp)
+    assert 0 < hits.sum() < len(poses)
+    assert np.array_equal(MAP.hulls_hit(fp.corners(poses)), hits)
+    assert not ObstacleMap(()).hulls_hit(fp.corners(poses)).any()

@@ -11,7 +11,7 @@ from shapely.geometry import Polygon
 
 from algorithms.collision import plan_collision_probability
 from algorithms.heuristic import corner_waypoints
-from algorithms.maneuvers import relative
+from algorithms.maneuvers import Maneuver, relative
 from algorithms.model import load_vessel
 from algorithms.obstacles import Footprint, ObstacleMap
 from algorithms.plan_io import format_plan, parse_plan
@@ -52,6 +52,18 @@ def test_heuristic_never_exceeds_the_cost_to_go_along_the_plan_found(robust):
     h = search.heuristic(ends[:, :2])
     assert np.all(h <= remaining + 1e-9)
     assert h[0] > 0.8 * robust.duration  # and it is informative
+
+
+def test_nominal_path_moves_each_trims_cached_hull_to_the_start_pose():
+    search = _Search(_problem(), False)
+    trim = search.trims["a"]
+    clear = Maneuver("a", trim.nu, trim.tau, 5.0, np.array([0.0, -2.0, 0.3]))
+    path = search.nominal_path((clear,))
+    taus = np.linspace(0.0, 5.0, len(path))
+    assert path == pytest.approx(clear.reference(taus)[:, :2], abs=1e-12)
+    # the same trim and duration from a pose whose hull ends in the block: rejected
+    assert search.nominal_path((Maneuver("a", trim.nu, trim.tau, 5.0,
+                                         np.array([0.8, 0.0, 0.0])),)) is None
 
 
 def test_incremental_collision_probability_equals_the_whole_plan_evaluation(robust):
@@ -106,6 +118,13 @@ def test_narrow_passage_robust_plan_is_longer_and_safer():
     assert fast.p_hit > 0.5  # straight through the gap
     safe = plan(PlanningProblem.from_scenario(sc))
     assert safe.duration > fast.duration and safe.p_hit < fast.p_hit / 10
+    # the heuristic is a lower bound of the remaining cost along both plans (3.149)
+    search = _Search(PlanningProblem.from_scenario(sc), False)
+    for found in (fast, safe):
+        ends = np.array([found.plan.start] + [m.end for m in found.plan.maneuvers])
+        remaining = found.duration - np.concatenate(
+            [[0.0], np.cumsum([m.duration for m in found.plan.maneuvers])])
+        assert np.all(search.heuristic(ends[:, :2]) <= remaining + 1e-9)
 
 
 @pytest.mark.parametrize(
