@@ -54,6 +54,10 @@ class CollisionError(ValueError):
     """A system or constraint outside the validity of the absorption solution."""
 
 
+class ClearanceBelow(Exception):  # noqa: N818 (a stop signal, not an error)
+    """Raised by ``ObstacleGates`` when a leg's log P(no hit) falls below its floor."""
+
+
 def absorption_rate(
     Sigma_y: np.ndarray, Sigma_c: np.ndarray, d: np.ndarray, d_dot: np.ndarray
 ) -> np.ndarray:
@@ -237,7 +241,9 @@ class ObstacleGates:
     At a gate the hull is placed at the predicted mean pose. Each obstacle within reach is
     gated once for every hull point that may come nearest to it (``hull_constraints``);
     ``gate_update`` cuts the distribution at each in turn, as Algorithm 7 does obstacle by
-    obstacle. ``log_clear`` accumulates log prod (1 - P_hit,j,k) of (3.144).
+    obstacle. ``log_clear`` accumulates log prod (1 - P_hit,j,k) of (3.144); once it falls
+    below ``stop_below`` the hook raises ``ClearanceBelow`` (the caller has no use for the
+    rest of the leg).
     """
 
     maneuver: Maneuver
@@ -246,6 +252,7 @@ class ObstacleGates:
     taus: np.ndarray
     window: np.ndarray
     log_clear: float = 0.0
+    stop_below: float = -math.inf
     _gated: int = -1
     _last_risk: float = -1.0
     _next: int = 0
@@ -274,6 +281,8 @@ class ObstacleGates:
         for k in range(len(limit)):
             p, mean, cov = gate_update(mean, cov, h[k], float(limit[k]))
             self.log_clear += math.log(max(p, 1e-300))
+        if self.log_clear < self.stop_below:
+            raise ClearanceBelow
         return mean, cov
 
     @cached_property
@@ -414,13 +423,19 @@ def leg_with_gates(
     f_global: np.ndarray,
     max_step: float = 0.5,
     linearize: str = "mean",
-) -> tuple[LegPrediction, float]:
+    stop_below: float = -math.inf,
+) -> tuple[LegPrediction, float] | None:
     """One maneuver of Algorithm 7: the leg's prediction, sampled every ``max_step`` within
-    each gate window, and log P(no hit on this leg). ``linearize`` is ``predict_leg``'s."""
+    each gate window, and log P(no hit on this leg). ``linearize`` is ``predict_leg``'s.
+    None as soon as log P(no hit) falls below ``stop_below`` (the planner's bound beyond
+    which the child is dominated anyway)."""
     taus, window = window_samples(gate_windows(start_time, m.duration, dt_obs), max_step)
-    gates = ObstacleGates(m, obstacles, footprint, taus, window)
-    leg = predict_leg(m, dyn, prev_nu, mean, cov, taus, f_global=f_global, max_step=max_step,
-                      gate=gates, linearize=linearize)
+    gates = ObstacleGates(m, obstacles, footprint, taus, window, stop_below=stop_below)
+    try:
+        leg = predict_leg(m, dyn, prev_nu, mean, cov, taus, f_global=f_global,
+                          max_step=max_step, gate=gates, linearize=linearize)
+    except ClearanceBelow:
+        return None
     return leg, gates.log_clear
 
 

@@ -250,33 +250,43 @@ class _Search:
         return self.local_hulls[key]
 
     def evaluate(self, parent_id: int, parent: _Node, ms: tuple[Maneuver, ...],
-                 end: np.ndarray | None = None) -> tuple[_Node, np.ndarray] | None:
+                 end: np.ndarray | None = None, g_max: float = math.inf
+                 ) -> tuple[_Node, np.ndarray] | None:
         """The child adding ms to parent with its nominal path; None when its hull
-        collides nominally or its prediction leaves the model's domain."""
+        collides nominally, its prediction leaves the model's domain, or its cost reaches
+        g_max."""
         path = self.nominal_path(ms)
         if path is None:
             return None
-        node = self.child(parent_id, parent, ms, end)
+        node = self.child(parent_id, parent, ms, end, g_max)
         return None if node is None else (node, path)
 
     def child(self, parent_id: int, parent: _Node, ms: tuple[Maneuver, ...],
-              end: np.ndarray | None = None) -> _Node | None:
+              end: np.ndarray | None = None, g_max: float = math.inf) -> _Node | None:
         """The node after adding maneuvers ms: only the new legs are evaluated. None when the
-        predicted mean error leaves the small-error domain the prediction rests on."""
+        predicted mean error leaves the small-error domain the prediction rests on, or as
+        soon as the survival probability so far puts its cost T / (1 - Phit) at g_max or
+        above (Phit only grows along the legs)."""
         p = self.problem
         mean, cov, nu, T = parent.mean, parent.cov, parent.nu, parent.T
         T_cost, log_clear = parent.T_cost, parent.log_clear
+        T_end = T_cost + sum((p.cw if m.letter == "w" else 1.0) * m.duration for m in ms)
+        # below this log P(no hit) the cost is above g_max (with a margin for rounding)
+        floor = math.log(T_end / g_max) - 1e-9 if 0.0 < g_max < math.inf else -math.inf
         for m in ms:
             if not self.time_only:
                 try:
                     with np.errstate(all="ignore"):
-                        leg, lc = leg_with_gates(
+                        out = leg_with_gates(
                             m, self.dyn[m.letter], nu, mean, cov, start_time=T,
                             dt_obs=self.dt_obs, obstacles=self.obstacles,
                             footprint=p.footprint, f_global=self.f_global, max_step=p.max_step,
-                            linearize=p.linearize)
+                            linearize=p.linearize, stop_below=floor - log_clear)
                 except (ValueError, np.linalg.LinAlgError):
                     return None
+                if out is None:
+                    return None
+                leg, lc = out
                 mean, cov, log_clear = leg.end_mean, leg.end_cov, log_clear + lc
                 if not (np.all(np.isfinite(cov)) and abs(mean[HEADING]) < MAX_MEAN_HEADING):
                     return None
@@ -365,9 +375,10 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
         _, _, evaluated, i = heapq.heappop(queue)
         if not evaluated:
             parent_id, ms, h, end, g_low = pending[i]
-            if best.get(_cell(end, ms[-1].nu_r, problem), math.inf) <= g_low:
+            g_max = best.get(_cell(end, ms[-1].nu_r, problem), math.inf)
+            if g_max <= g_low:
                 continue  # a cheaper node reached its cell while it waited
-            n = search.evaluate(parent_id, nodes[parent_id], ms, end)
+            n = search.evaluate(parent_id, nodes[parent_id], ms, end, g_max)
             if n is None:
                 continue
             node, path = n

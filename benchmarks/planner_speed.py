@@ -9,9 +9,11 @@ the ratio of the two is measured in one run.
 ``--baseline REV`` also runs the same scenarios on the ``algorithms`` package of git
 revision REV (extracted to a temporary directory, run in a subprocess) and says whether
 each chosen plan and its Phit are unchanged, so a speed-up is measured before and after
-in one run:
+in one run. ``--repeat N`` plans each scenario N times and keeps the fastest, for a
+shared, noisy machine:
 
-    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/planner_speed.py [--baseline REV]
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/planner_speed.py [--baseline REV] \
+        [--repeat N]
 """
 
 from __future__ import annotations
@@ -29,20 +31,25 @@ SCENARIOS = ["wall_backout", "islands_current", "narrow_passage", "channel_turn"
 MODES = ("robust", "mean", "time_only")
 
 
-def measure() -> list[dict]:
-    """Each scenario's robust, robust (linearize="mean") and time-only runs, on the
-    ``algorithms`` package first on sys.path and the scenarios of the working directory."""
+def measure(repeat: int = 1) -> list[dict]:
+    """Each scenario's robust, robust (linearize="mean") and time-only runs, the fastest of
+    ``repeat``, on the ``algorithms`` package first on sys.path and the scenarios of the
+    working directory."""
     from algorithms.plan_io import format_plan
-    from algorithms.planner import PlanningProblem, plan
+    from algorithms.planner import PlanningProblem, PlanResult, plan
     from algorithms.scenario import load_scenario
+
+    def fastest(problem: PlanningProblem, time_only: bool = False) -> PlanResult:
+        return min((plan(problem, time_only=time_only) for _ in range(repeat)),
+                   key=lambda r: r.wall_time_s)
 
     rows = []
     for name in SCENARIOS:
         sc = load_scenario(f"scenarios/{name}.toml")
         runs = {
-            "robust": plan(PlanningProblem.from_scenario(sc)),
-            "mean": plan(PlanningProblem.from_scenario(sc, linearize="mean")),
-            "time_only": plan(PlanningProblem.from_scenario(sc), time_only=True),
+            "robust": fastest(PlanningProblem.from_scenario(sc)),
+            "mean": fastest(PlanningProblem.from_scenario(sc, linearize="mean")),
+            "time_only": fastest(PlanningProblem.from_scenario(sc), time_only=True),
         }
         rows.append({"scenario": name, **{
             mode: {"iterations": r.iterations, "wall_s": r.wall_time_s,
@@ -51,13 +58,14 @@ def measure() -> list[dict]:
     return rows
 
 
-def baseline(rev: str) -> list[dict]:
-    """``measure()`` on the algorithms package and scenarios of git revision rev."""
+def baseline(rev: str, repeat: int) -> list[dict]:
+    """``measure(repeat)`` on the algorithms package and scenarios of git revision rev."""
     with tempfile.TemporaryDirectory() as tmp:
         archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "algorithms",
                                   "scenarios"], check=True, capture_output=True).stdout
         subprocess.run(["tar", "-x", "-C", tmp], input=archive, check=True)
-        out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--json"],
+        out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--json",
+                              "--repeat", str(repeat)],
                              cwd=tmp, env={**os.environ, "PYTHONPATH": tmp}, check=True,
                              capture_output=True, text=True).stdout
     return json.loads(out)
@@ -100,13 +108,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--baseline", metavar="REV",
                         help="also run git revision REV's planner and compare")
+    parser.add_argument("--repeat", type=int, default=1, metavar="N",
+                        help="plan each scenario N times and keep the fastest")
     parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.json:
-        json.dump(measure(), sys.stdout)
+        json.dump(measure(args.repeat), sys.stdout)
         return
-    old = baseline(args.baseline) if args.baseline else None
-    new = measure()
+    old = baseline(args.baseline, args.repeat) if args.baseline else None
+    new = measure(args.repeat)
     print_table(new, "this tree")
     if old is not None:
         print()
