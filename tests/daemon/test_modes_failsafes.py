@@ -46,10 +46,19 @@ async def _events(bus, sub) -> list[str]:
 
 async def _auto_and_executing(world, bus):
     plans = bus["plan_ready"].subscribe(4)
+    failures = bus["plan_failure"].subscribe(4)
     world.rc.set(switch=SwitchPosition.HIGH)
     await _until_mode(world, bus, Mode.AUTO)
-    await asyncio.wait_for(plans.get(), 40.0)
-    plans.close()
+    try:
+        await asyncio.wait_for(plans.get(), 40.0)
+    except TimeoutError:
+        failed = failures.get_nowait()
+        state = bus["state"].latest
+        raise AssertionError(f"no plan in 40 s; failure: {failed and failed.value.reason}; "
+                             f"mode {_mode(bus)}; pose {state and state.value.pose}") from None
+    finally:
+        plans.close()
+        failures.close()
     # the thruster runs: the PWM pulses command thrust
     await wait_for(lambda: abs(world.pwm.inputs().throttle) > 0.05, world.clock, 10.0, "thrust")
 

@@ -35,7 +35,8 @@ def test_quadratic_drag_slows_the_vessel_at_speed():
     tau = np.array([[0.1312, 0.0]])
     with_drag, _ = derivatives(VESSEL, nu, np.zeros((1, 3)), tau)
     without, _ = derivatives(lin, nu, np.zeros((1, 3)), tau)
-    assert with_drag[0, 0] == pytest.approx(without[0, 0] - 0.025 * 0.15**2)
+    assert with_drag[0, 0] == pytest.approx(without[0, 0] - VESSEL.plant.du2 * 0.15**2)
+    assert VESSEL.plant.du2 * 0.15 == pytest.approx(0.05 * -VESSEL.a[0, 0], rel=0.02)  # +5%
 
 
 def test_allocation_takes_the_realisation_nearest_the_current_azimuth():
