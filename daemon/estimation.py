@@ -5,7 +5,8 @@ topic) with the thrust the output driver actually applied as the input: each act
 output moves the filter to its time stamp and sets the force from then on, so the input
 is piecewise constant exactly as sent. Each measurement is predicted to and fused at its
 own stamp. After ``RESET_AFTER`` consecutive fixes rejected by the gate (the vessel was
-carried, or the filter diverged) the position is re-initialised from the fix.
+carried, or the filter diverged) the position is re-initialised from the fix; after as many
+rejected compass headings (the vessel was turned), the heading from the compass.
 
 The result of every fused measurement is published on ``estimate`` (about 9.65 Hz with
 the compass at 8 Hz and fixes at 1.75 Hz, at irregular times); the control loop predicts
@@ -20,6 +21,7 @@ import math
 
 import numpy as np
 
+from algorithms.control import wrap_angle
 from algorithms.estimator import (
     Estimate,
     EstimatorNoise,
@@ -60,6 +62,7 @@ class EstimatorTask:
         self.first_heading: tuple[float, float] | None = None
         self.rejected = {"heading": 0, "position": 0}
         self.consecutive_fix_rejections = 0
+        self.consecutive_heading_rejections = 0
 
     async def run(self) -> None:
         """Fuse until cancelled."""
@@ -98,6 +101,12 @@ class EstimatorTask:
         c = update_heading(self.estimate, m.psi, self.heading_var)
         self.rejected["heading"] += not c.accepted
         self.estimate = c.estimate
+        if c.accepted:
+            self.consecutive_heading_rejections = 0
+        else:
+            self.consecutive_heading_rejections += 1
+            if self.consecutive_heading_rejections >= RESET_AFTER:
+                self._reset_heading(m.psi)
         self._publish()
 
     def on_fix(self, m: PositionFix) -> None:
@@ -136,6 +145,21 @@ class EstimatorTask:
         self.consecutive_fix_rejections = 0
         self._event(Severity.WARNING, f"estimator re-initialised at ({xy[0]:.2f}, {xy[1]:.2f}) "
                     f"m after {RESET_AFTER} rejected fixes in a row")
+
+    def _reset_heading(self, psi: float) -> None:
+        """Heading from the compass, yaw rate zero, both uncorrelated with the rest: the
+        vessel was turned by hand (or carried back to its start in SITL)."""
+        est = self.estimate
+        assert est is not None
+        x, P = est.x.copy(), est.P.copy()
+        x[2], x[5] = float(wrap_angle(psi)), 0.0
+        for i, var in ((2, self.heading_var), (5, np.deg2rad(5.0) ** 2)):
+            P[i, :], P[:, i] = 0.0, 0.0
+            P[i, i] = var
+        self.estimate = Estimate(est.t, x, P)
+        self.consecutive_heading_rejections = 0
+        self._event(Severity.WARNING, f"estimator heading re-initialised at "
+                    f"{math.degrees(x[2]):.1f} deg after {RESET_AFTER} rejected headings in a row")
 
     def _event(self, severity: Severity, text: str) -> None:
         self.bus["events"].publish(Event(self.bus.clock.now_ns(), severity, "estimator", text))
