@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from algorithms.allocation import applied_force
+from algorithms.control import wrap_angle
 from algorithms.model import ActuatorLimits, VesselModel, load_vessel
 from algorithms.scenario import Scenario, load_scenario
 from daemon.bus import Bus
@@ -302,6 +303,7 @@ class MissionSummary:
     model: ModelMessage | None
     true_distance: float
     track: list[tuple[float, float, float, float]] = field(default_factory=list)
+    """The true (t, X, Y, psi) from the switch to AUTO to the end of this mission."""
 
 
 async def wait_for(condition, clock: ScaledClock, timeout_s: float, what: str) -> None:
@@ -331,10 +333,15 @@ async def fly(world: SitlWorld, bus: Bus, missions: int) -> list[MissionSummary]
     for k in range(1, missions + 1):
         if k > 1:
             world.teleport(world.scenario.start)
-            start = world.scenario.start[:2]
-            await wait_for(lambda start=start: np.hypot(
-                *(np.array(bus["state"].latest.value.pose[:2]) - start)) < 0.3,
-                clock, 30.0, "the estimate back at the start")
+            start = np.asarray(world.scenario.start, dtype=float)
+
+            def back(start=start) -> bool:
+                pose = np.array(bus["state"].latest.value.pose)
+                turned = float(wrap_angle(pose[2] - start[2]))
+                return bool(np.hypot(*(pose[:2] - start[:2])) < 0.3 and abs(turned) < 0.1)
+
+            await wait_for(back, clock, 30.0, "the estimate back at the start")
+        first = len(world.track)
         results = bus["mission_result"].subscribe(4)
         plans = bus["plan"].subscribe(4)
         models = bus["model"].subscribe(4)
@@ -353,7 +360,7 @@ async def fly(world: SitlWorld, bus: Bus, missions: int) -> list[MissionSummary]
         goal = np.array(world.scenario.goal)
         true_distance = float(np.hypot(*(world.state.eta[0, :2] - goal)))
         summaries.append(MissionSummary(k, plan, result, model, true_distance,
-                                        list(world.track)))
+                                        world.track[first:]))
         for sub in (results, plans, models):
             sub.close()
         await wait_for(lambda: bus["mode"].latest.value.mode.value != "AUTO", clock, 10.0,
