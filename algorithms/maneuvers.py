@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -150,34 +151,49 @@ def align_time(pose: np.ndarray, nu: np.ndarray, waypoint: np.ndarray) -> float 
     the bearing to the waypoint equals the heading when D sin(phi - psi) = -rho sin(kappa),
     with the waypoint ahead. Returns None when the waypoint is inside the turning circle.
     """
-    u, v, r = nu
-    if abs(r) < 1e-12:
+    if abs(nu[2]) < 1e-12:
         return None
-    c_body = np.array([-v / r, u / r])  # centre of the turn in the start body frame
-    cps, sps = math.cos(pose[2]), math.sin(pose[2])
-    C = pose[:2] + np.array([cps * c_body[0] - sps * c_body[1], sps * c_body[0] + cps * c_body[1]])
-    rho = math.hypot(u, v) / abs(r)
-    to_start = pose[:2] - C
-    theta1 = math.atan2(to_start[1], to_start[0]) if rho > 1e-12 else pose[2]
-    kappa = pose[2] - theta1
-    to_wp = np.asarray(waypoint, dtype=float) - C
-    D = math.hypot(to_wp[0], to_wp[1])
-    phi = math.atan2(to_wp[1], to_wp[0])
-    if D < 1e-9:
-        return None
-    k = -rho * math.sin(kappa) / D
-    if abs(k) > 1.0:
-        return None
-    best = None
-    for delta in (math.asin(k), math.pi - math.asin(k)):
-        psi = phi - delta
-        if D * math.cos(delta) - rho * math.cos(kappa) <= 1e-9:
-            continue  # the waypoint would be behind the vehicle
-        turn = ((psi - pose[2]) * math.copysign(1.0, r)) % (2.0 * math.pi)
-        t = turn / abs(r)
-        if best is None or t < best:
-            best = t
-    return best
+    return _Turn(pose, nu).time_to(float(waypoint[0]), float(waypoint[1]))
+
+
+class _Turn:
+    """What ``align_time`` needs of one pose and turning trim, shared by all waypoints: the
+    turn's centre C, rho sin(kappa) and rho cos(kappa) (3.4.2), in plain floats."""
+
+    __slots__ = ("abs_r", "ahead", "cx", "cy", "k_num", "psi", "sign")
+
+    def __init__(self, pose: np.ndarray, nu: np.ndarray) -> None:
+        u, v, r = (float(x) for x in nu)
+        X, Y, psi = (float(x) for x in pose)
+        cb0, cb1 = -v / r, u / r  # centre of the turn in the start body frame
+        cps, sps = math.cos(psi), math.sin(psi)
+        self.cx, self.cy = X + (cps * cb0 - sps * cb1), Y + (sps * cb0 + cps * cb1)
+        rho = math.hypot(u, v) / abs(r)
+        theta1 = math.atan2(Y - self.cy, X - self.cx) if rho > 1e-12 else psi
+        kappa = psi - theta1
+        self.k_num, self.ahead = -rho * math.sin(kappa), rho * math.cos(kappa)
+        self.psi, self.sign, self.abs_r = psi, math.copysign(1.0, r), abs(r)
+
+    def time_to(self, wx: float, wy: float) -> float | None:
+        """``align_time`` to the waypoint (wx, wy)."""
+        tx, ty = wx - self.cx, wy - self.cy
+        D = math.hypot(tx, ty)
+        phi = math.atan2(ty, tx)
+        if D < 1e-9:
+            return None
+        k = self.k_num / D
+        if abs(k) > 1.0:
+            return None
+        best = None
+        for delta in (math.asin(k), math.pi - math.asin(k)):
+            psi = phi - delta
+            if D * math.cos(delta) - self.ahead <= 1e-9:
+                continue  # the waypoint would be behind the vehicle
+            turn = ((psi - self.psi) * self.sign) % (2.0 * math.pi)
+            t = turn / self.abs_r
+            if best is None or t < best:
+                best = t
+        return best
 
 
 @dataclass(frozen=True)
@@ -313,22 +329,112 @@ def _align_with(
 def _auto_align(pose: np.ndarray, wp: np.ndarray, trims: dict[str, Trim]) -> Maneuver | None:
     """The quickest forward-turn alignment, else the quickest turn in place, else None if
     the vehicle already points at the waypoint."""
-    rel = relative(pose, np.array([wp[0], wp[1], pose[2]]))
-    if rel[0] > 0 and abs(math.atan2(rel[1], rel[0])) < 1e-6:
+    turns = {x: _Turn(pose, trims[x].nu) for x in AUTO_ALIGN}
+    found = _alignment(pose, float(wp[0]), float(wp[1]), turns)
+    if found is None:
+        return None
+    x, t = found
+    return Maneuver(x, trims[x].nu, trims[x].tau, t, pose, align=True)
+
+
+AUTO_ALIGN = ("a", "c", "d", "f")
+"""The alignment trims a bare waypoint may get: forward turns first, then turns in place."""
+
+
+def _alignment(pose: np.ndarray, wx: float, wy: float, turns: dict[str, _Turn]
+               ) -> tuple[str, float] | None:
+    """``_auto_align``'s trim letter and duration, or None."""
+    dX, dY = wx - float(pose[0]), wy - float(pose[1])
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    ahead, side = c * dX + s * dY, -s * dX + c * dY
+    if ahead > 0 and abs(math.atan2(side, ahead)) < 1e-6:
         return None
     for group in (("a", "c"), ("d", "f")):
-        options = [(align_time(pose, trims[x].nu, wp), x) for x in group]
+        options = [(turns[x].time_to(wx, wy), x) for x in group]
         options = [(t, x) for t, x in options if t is not None]
         if options:
             t, x = min(options)
-            return Maneuver(x, trims[x].nu, trims[x].tau, t, pose, align=True)
-    raise PlanError(f"waypoint {tuple(wp)} cannot be lined up from pose {tuple(pose)}")
+            return x, t
+    raise PlanError(f"waypoint {(wx, wy)} cannot be lined up from pose {tuple(pose)}")
 
 
 def _straight_leg(pose: np.ndarray, wp: np.ndarray, trim_b: Trim) -> Maneuver:
     """The leg 'w': trim b's velocity along the current heading up to the waypoint."""
-    rel = relative(pose, np.array([wp[0], wp[1], pose[2]]))
-    if rel[0] <= 1e-9:
-        raise PlanError(f"waypoint {tuple(wp)} is not ahead of the vehicle")
-    speed = trim_b.nu[0]
-    return Maneuver("w", trim_b.nu, trim_b.tau, rel[0] / speed, pose, waypoint=(wp[0], wp[1]))
+    duration = _leg_time(pose, float(wp[0]), float(wp[1]), trim_b)
+    return Maneuver("w", trim_b.nu, trim_b.tau, duration, pose, waypoint=(wp[0], wp[1]))
+
+
+def _leg_time(pose: np.ndarray | tuple, wx: float, wy: float, trim_b: Trim) -> float:
+    """Duration of the leg 'w' from pose to the waypoint (wx, wy) straight ahead."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    ahead = c * (wx - pose[0]) + s * (wy - pose[1])
+    if ahead <= 1e-9:
+        raise PlanError(f"waypoint {(wx, wy)} is not ahead of the vehicle")
+    return ahead / trim_b.nu[0]
+
+
+def displacement(nu: np.ndarray, t: float) -> tuple[float, float, float]:
+    """``motion_group(nu, t)`` for one scalar t, in plain floats (3.20)."""
+    u, v, r = (float(x) for x in nu)
+    rt = r * t
+    if abs(r) < 1e-12:
+        return u * t, v * t, rt
+    sr, cr = math.sin(rt), math.cos(rt)
+    return (u * sr + v * (cr - 1.0)) / r, (u * (1.0 - cr) + v * sr) / r, rt
+
+
+def moved(pose: np.ndarray | tuple, delta: tuple[float, float, float]
+          ) -> tuple[float, float, float]:
+    """``compose(pose, delta)`` for one pose and one delta, in plain floats (3.21)."""
+    X, Y, psi = (float(x) for x in pose)
+    dx, dy, dpsi = delta
+    c, s = math.cos(psi), math.sin(psi)
+    return X + c * dx - s * dy, Y + s * dx + c * dy, psi + dpsi
+
+
+class Approach(NamedTuple):
+    """What ``build_plan([PlanItem("w", waypoint=waypoint)], start, trims)`` makes, before
+    its maneuvers are built: the alignment trim (None when already pointing at the
+    waypoint) and its duration, then the leg's start pose, duration and end pose."""
+
+    waypoint: tuple[float, float]
+    align: str | None
+    align_time: float
+    leg_start: tuple[float, float, float]
+    leg_time: float
+    end: tuple[float, float, float]
+
+    def maneuvers(self, start: np.ndarray, trims: dict[str, Trim]) -> tuple[Maneuver, ...]:
+        """The approach's maneuvers from ``start``, equal to ``build_plan``'s."""
+        b = trims["b"]
+        if self.align is None:
+            return (Maneuver("w", b.nu, b.tau, self.leg_time, start, waypoint=self.waypoint),)
+        trim = trims[self.align]
+        return (Maneuver(self.align, trim.nu, trim.tau, self.align_time, start, align=True),
+                Maneuver("w", b.nu, b.tau, self.leg_time, np.array(self.leg_start),
+                         waypoint=self.waypoint))
+
+
+def approaches(start: np.ndarray, waypoints: np.ndarray, trims: dict[str, Trim]
+               ) -> list[Approach | None]:
+    """The approach of ``build_plan`` to each waypoint (n, 2) from one start pose, None where
+    it raises PlanError: the alignment of 3.4.2 with each turn's centre and radius computed
+    once for all waypoints, in plain floats, and no Maneuver built."""
+    turns = {x: _Turn(start, trims[x].nu) for x in AUTO_ALIGN}
+    b = trims["b"]
+    out: list[Approach | None] = []
+    for waypoint, (wx, wy) in zip(waypoints, waypoints.tolist(), strict=True):
+        try:
+            found = _alignment(start, wx, wy, turns)
+            if found is None:
+                letter, t, leg_start = None, 0.0, tuple(float(x) for x in start)
+            else:
+                letter, t = found
+                leg_start = moved(start, displacement(trims[letter].nu, t))
+            leg_time = _leg_time(leg_start, wx, wy, b)
+        except PlanError:
+            out.append(None)
+            continue
+        end = moved(leg_start, displacement(b.nu, leg_time))
+        out.append(Approach((waypoint[0], waypoint[1]), letter, t, leg_start, leg_time, end))
+    return out

@@ -13,6 +13,7 @@ from algorithms.maneuvers import (
     PlanError,
     PlanItem,
     align_time,
+    approaches,
     build_plan,
     compose,
     motion_group,
@@ -118,6 +119,37 @@ def test_auto_alignment_chooses_the_quicker_forward_turn(trims):
     assert [m.letter for m in plan.maneuvers] == ["c", "w"]
     assert plan.maneuvers[0].align
     assert plan.end[:2] == pytest.approx([2.0, -3.0], abs=1e-9)
+
+
+def test_approaches_equal_build_plan_for_every_waypoint(trims):
+    # the planner's waypoint children (approaches) against one build_plan per waypoint, from
+    # random poses, with waypoints far, near, on the pose, behind and straight ahead
+    rng = np.random.default_rng(7)
+    seen = set()
+    for k in range(300):
+        pose = np.array([*rng.uniform(-5, 5, 2), rng.uniform(-8, 8)])
+        ahead = np.array([math.cos(pose[2]), math.sin(pose[2])])
+        wps = np.concatenate([rng.uniform(-6, 6, (6, 2)), pose[:2] + rng.normal(0, 1e-3, (1, 2)),
+                              [pose[:2], pose[:2] - 2 * ahead, pose[:2] + (k % 4) * ahead]])
+        for wp, got in zip(wps, approaches(pose, wps, trims), strict=True):
+            try:
+                want = build_plan([PlanItem("w", waypoint=(wp[0], wp[1]))], pose, trims,
+                                  trim_duration=5.0).maneuvers
+            except PlanError:
+                assert got is None
+                seen.add(None)
+                continue
+            ms = got.maneuvers(pose, trims)
+            assert [m.letter for m in ms] == [m.letter for m in want]
+            seen.add(ms[0].letter)
+            for m, w in zip(ms, want, strict=True):
+                assert m.duration == pytest.approx(w.duration, rel=1e-12, abs=1e-12)
+                assert m.start == pytest.approx(w.start, abs=1e-12)
+                assert (m.align, m.waypoint) == (w.align, w.waypoint)
+            if ms[0].align:
+                assert ms[0].duration == align_time(pose, trims[ms[0].letter].nu, wp)
+            assert got.end == pytest.approx(want[-1].end, abs=1e-12)
+    assert seen >= {None, "a", "c", "w"}
 
 
 def test_plan_is_continuous_in_position_and_heading(trims):
