@@ -40,11 +40,12 @@ from algorithms.heuristic import Heuristic, corner_waypoints
 from algorithms.maneuvers import (
     POSITION_FEEDBACK,
     TRIM_GRID,
+    Approach,
     Maneuver,
     Plan,
     PlanError,
-    PlanItem,
-    build_plan,
+    approaches,
+    displacement,
     motion_group,
     trim_library,
 )
@@ -65,8 +66,10 @@ as ``predict`` does, but the covariance through each trim's cached reference-lin
 propagators instead of one matrix exponential per step; benchmarks/collision_vs_montecarlo.py
 prints the Phit of both against the Monte Carlo."""
 CHECK_STEP_S = 0.25
-CELL_HEADING = math.radians(15.0)
 """Spacing of the hull poses tested against the obstacles along a nominal maneuver."""
+CELL_HEADING = math.radians(15.0)
+SECTORS = round(2 * math.pi / CELL_HEADING)
+"""Heading sectors of a search cell (``_Search.cells``)."""
 
 
 class NoPlanError(PlanError):
@@ -188,7 +191,11 @@ class _Search:
     heuristic: Heuristic = field(init=False)
     dt_obs: float = field(init=False)
     f_global: np.ndarray = field(init=False)
+    targets: np.ndarray = field(init=False)
     local_hulls: dict[tuple[str, float], np.ndarray] = field(init=False, default_factory=dict)
+    trim_letters: list[str] = field(init=False)
+    trim_steps: np.ndarray = field(init=False)
+    trim_nus: dict[str, tuple[float, ...]] = field(init=False)
 
     def __post_init__(self) -> None:
         p = self.problem
@@ -205,31 +212,56 @@ class _Search:
                                    p.goal_tolerance, p.U, p.cw)
         self.dt_obs = optimal_sample_time(self.dyn["b"].A0, self.dyn["b"].W)  # (3.142)
         self.f_global = np.array([p.vessel.param("fU"), p.vessel.param("fV")])
+        # the waypoint library W with the goal (Algorithm 8, step 4)
+        self.targets = np.concatenate([self.heuristic.waypoints, [p.goal]])
+        self.trim_letters = list(self.trims)
+        self.trim_steps = np.array([displacement(trim.nu, p.trim_duration)
+                                    for trim in self.trims.values()])
+        self.trim_nus = {letter: tuple(trim.nu.tolist()) for letter, trim in self.trims.items()}
 
-    @property
-    def targets(self) -> np.ndarray:
-        """The waypoint library W with the goal (Algorithm 8, step 4)."""
-        return np.concatenate([self.heuristic.waypoints, [self.problem.goal]])
-
-    def candidates(self, node: _Node) -> list[tuple[Maneuver, ...]]:
-        """Trim children and waypoint children (alignment trim + leg) of a node."""
+    def candidates(self, node: _Node) -> tuple[list[str | Approach], np.ndarray, np.ndarray]:
+        """The children of a node before their maneuvers are built (``maneuvers``): each a
+        trim letter, held for the trim duration, or the Approach (alignment trim + leg,
+        3.4.2) to a waypoint or the goal; with their end poses (n, 3) and the time each
+        adds to T_cost (3.146)."""
         p = self.problem
-        out: list[tuple[Maneuver, ...]] = []
-        at_rest = not np.any(node.nu)
-        for letter, trim in self.trims.items():
-            if letter == "e" and at_rest:
-                continue  # holding still at rest changes nothing but the clock
-            out.append((Maneuver(letter, trim.nu, trim.tau, p.trim_duration, node.pose),))
-        for wp in self.targets:
-            if np.hypot(*(wp - node.pose[:2])) < 1e-6:
-                continue
-            try:
-                built = build_plan([PlanItem("w", waypoint=(wp[0], wp[1]))], node.pose,
-                                   self.trims, trim_duration=p.trim_duration)
-            except PlanError:
-                continue  # inside the turning circle, or behind after the turn
-            out.append(built.maneuvers)
-        return out
+        X, Y, psi = (float(x) for x in node.pose)
+        c, s = math.cos(psi), math.sin(psi)
+        steps, letters = self.trim_steps, self.trim_letters
+        if not np.any(node.nu):  # holding still at rest changes nothing but the clock
+            keep = [k for k, letter in enumerate(letters) if letter != "e"]
+            steps, letters = steps[keep], [letters[k] for k in keep]
+        dx, dy, dpsi = steps.T
+        ends = [np.stack([X + c * dx - s * dy, Y + s * dx + c * dy, psi + dpsi], axis=1)]
+        far = np.hypot(self.targets[:, 0] - X, self.targets[:, 1] - Y) >= 1e-6
+        # None: inside the turning circle, or behind after the turn
+        legs = [a for a in approaches(node.pose, self.targets[far], self.trims)
+                if a is not None]
+        added = [float(p.trim_duration)] * len(letters)
+        for a in legs:
+            ends.append(np.array([a.end]))
+            added.append(p.cw * a.leg_time if a.align is None
+                         else a.align_time + p.cw * a.leg_time)
+        return [*letters, *legs], np.concatenate(ends), np.array(added)
+
+    def maneuvers(self, node: _Node, child: str | Approach) -> tuple[Maneuver, ...]:
+        """The maneuvers of one of ``candidates(node)``."""
+        if isinstance(child, str):
+            trim = self.trims[child]
+            return (Maneuver(child, trim.nu, trim.tau, self.problem.trim_duration, node.pose),)
+        return child.maneuvers(node.pose, self.trims)
+
+    def cells(self, ends: np.ndarray, children: list[str | Approach]) -> list[tuple]:
+        """The search cell of each child's end: position on a grid of one hull width,
+        heading in 15 degree sectors, and the reference velocity (exactly one trim's). Of
+        the nodes inserted into one cell only a cheaper one is kept (dominance pruning, not
+        in Algorithm 8: without it the trims' many orderings to nearly the same place flood
+        the queue)."""
+        w = self.problem.footprint.width
+        grid = np.stack([np.rint(ends[:, 0] / w), np.rint(ends[:, 1] / w),
+                         np.mod(np.rint(ends[:, 2] / CELL_HEADING), SECTORS)], axis=1)
+        nus = [self.trim_nus[x if isinstance(x, str) else "b"] for x in children]  # w flies b
+        return [(*g, *nu) for g, nu in zip(grid.astype(int).tolist(), nus, strict=True)]
 
     def nominal_path(self, ms: tuple[Maneuver, ...]) -> np.ndarray | None:
         """Reference positions (n, 2) along maneuvers ms every CHECK_STEP_S, or None where
@@ -322,16 +354,6 @@ def _check_endpoints(search: _Search) -> None:
                           f"{p.goal[1]:g}) is within half a hull width of an obstacle")
 
 
-def _cell(pose: np.ndarray, nu: np.ndarray, problem: PlanningProblem) -> tuple:
-    """The search cell of a plan's end: position on a grid of one hull width, heading in
-    15 degree sectors, and the reference velocity (exactly one trim's). Of the nodes
-    inserted into one cell only a cheaper one is kept (dominance pruning, not in Algorithm
-    8: without it the trims' many orderings to nearly the same place flood the queue)."""
-    w = problem.footprint.width
-    sector = round(pose[2] / CELL_HEADING) % round(2 * math.pi / CELL_HEADING)
-    return (round(pose[0] / w), round(pose[1] / w), sector, *nu.tolist())
-
-
 def _plan_of(nodes: list[_Node], i: int, problem: PlanningProblem, trims: dict) -> Plan:
     maneuvers: list[Maneuver] = []
     while i > 0:
@@ -364,7 +386,8 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
     start_nu = search.trims[problem.start_letter].nu
     nodes = [_Node(-1, (), np.asarray(problem.start, float), start_nu, np.zeros(6),
                    np.zeros((6, 6)), 0.0, 0.0, 0.0)]
-    pending: list[tuple[int, tuple[Maneuver, ...], float, np.ndarray, float]] = []
+    pending: list[tuple[int, str | Approach, float, np.ndarray, float, tuple]] = []
+    cells: list[tuple] = [()]  # each node's search cell (the start's is never looked up)
     queue: list[tuple[float, int, bool, int]] = [(h0, 0, True, 0)]
     order = itertools.count(1)
     tree: list[np.ndarray] = []
@@ -374,24 +397,26 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
     while queue:
         _, _, evaluated, i = heapq.heappop(queue)
         if not evaluated:
-            parent_id, ms, h, end, g_low = pending[i]
-            g_max = best.get(_cell(end, ms[-1].nu_r, problem), math.inf)
+            parent_id, child, h, end, g_low, key = pending[i]
+            g_max = best.get(key, math.inf)
             if g_max <= g_low:
                 continue  # a cheaper node reached its cell while it waited
-            n = search.evaluate(parent_id, nodes[parent_id], ms, end, g_max)
+            parent = nodes[parent_id]
+            n = search.evaluate(parent_id, parent, search.maneuvers(parent, child), end, g_max)
             if n is None:
                 continue
             node, path = n
-            g, key = node.cost(time_only), _cell(node.pose, node.nu, problem)
+            g = node.cost(time_only)
             if not math.isfinite(g) or best.get(key, math.inf) <= g:
                 continue
             best[key] = g
             nodes.append(node)
+            cells.append(key)
             tree.append(path)
             heapq.heappush(queue, (_f(node, h, time_only), next(order), True, len(nodes) - 1))
             continue
         node = nodes[i]
-        if i > 0 and best[_cell(node.pose, node.nu, problem)] < node.cost(time_only):
+        if i > 0 and best[cells[i]] < node.cost(time_only):
             continue  # dominated by a cheaper node that reached its cell after it
         if i > 0 and np.hypot(*(node.pose[:2] - goal)) <= problem.goal_tolerance:
             return _result(search, nodes, i, iterations, tree, t0)
@@ -399,20 +424,19 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
             raise NoPlanError("budget_exhausted", f"no plan: search budget of "
                               f"{problem.max_iterations} iterations exhausted")
         iterations += 1
-        children = search.candidates(node)
-        ends = np.array([reference_pose(ms[-1], ms[-1].duration) for ms in children])
+        children, ends, added = search.candidates(node)
         h = search.heuristic(ends[:, :2])
         p_clear = math.exp(node.log_clear)
-        for hn, ms, end in zip(h, children, ends, strict=True):
-            T_cost = node.T_cost + sum((problem.cw if m.letter == "w" else 1.0) * m.duration
-                                       for m in ms)
-            g_low = T_cost if time_only else T_cost / p_clear
-            key = _cell(end, ms[-1].nu_r, problem)
-            if not math.isfinite(g_low + hn) or best.get(key, math.inf) <= g_low:
+        T_cost = node.T_cost + added
+        g_low = T_cost if time_only else T_cost / p_clear
+        f_low = g_low + h if time_only else (T_cost + h) / p_clear
+        for child, end, key, hn, g, f in zip(children, ends, search.cells(ends, children),
+                                             h.tolist(), g_low.tolist(), f_low.tolist(),
+                                             strict=True):
+            if not math.isfinite(g + hn) or best.get(key, math.inf) <= g:
                 continue
-            pending.append((i, ms, float(hn), end, g_low))
-            f_low = g_low + hn if time_only else (T_cost + hn) / p_clear
-            heapq.heappush(queue, (f_low, next(order), False, len(pending) - 1))
+            pending.append((i, child, hn, end, g, key))
+            heapq.heappush(queue, (f, next(order), False, len(pending) - 1))
     raise NoPlanError("unreachable", "no plan: every branch of the search collides "
                       "before reaching the goal")
 

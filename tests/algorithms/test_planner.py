@@ -15,7 +15,7 @@ from algorithms.maneuvers import Maneuver, relative
 from algorithms.model import load_vessel
 from algorithms.obstacles import Footprint, ObstacleMap
 from algorithms.plan_io import format_plan, parse_plan
-from algorithms.planner import PLANNER_LINEARIZE, NoPlanError, PlanningProblem, _Search, plan
+from algorithms.planner import NoPlanError, PlanningProblem, _Search, plan
 from algorithms.scenario import load_scenario
 
 VESSEL = load_vessel()
@@ -69,7 +69,7 @@ def test_nominal_path_moves_each_trims_cached_hull_to_the_start_pose():
 def test_incremental_collision_probability_equals_the_whole_plan_evaluation(robust):
     search = _Search(_problem(), False)
     whole = plan_collision_probability(robust.plan, VESSEL, search.obstacles, Footprint(),
-                                       dt_obs=search.dt_obs, linearize=PLANNER_LINEARIZE)
+                                       dt_obs=search.dt_obs)
     assert whole == pytest.approx(robust.p_hit, rel=1e-9, abs=1e-15)
 
 
@@ -79,7 +79,10 @@ def test_waypoints_sit_off_the_corners_and_alignment_points_at_them():
         [(1.125, -0.975), (1.125, 0.975), (2.875, -0.975), (2.875, 0.975)])
     search = _Search(_problem(), False)
     root = search_root(search)
-    for ms in search.candidates(root):
+    children, ends, _ = search.candidates(root)
+    for child, end in zip(children, ends, strict=True):
+        ms = search.maneuvers(root, child)
+        assert end == pytest.approx(ms[-1].end, abs=1e-12)
         if ms[-1].letter != "w":
             continue
         leg = ms[-1]
