@@ -5,57 +5,47 @@ output y = c x of zero mean that must stay below a moving constraint d(t) > 0; i
 when the noise does not drive the output directly (c G W G^T c^T = 0).
 
 Algorithm 7 (3.7.8) samples the obstacles once every dt_obs seconds along a plan (here at
-the peak of the hit probability within each dt_obs window, see ``ObstacleGates``): at each
-sample
-the error distribution is cut by a gate toward the obstacles' nearest points (from the hull's
-nearest point and its corners, ``hull_constraints``), and the cut distribution is replaced
-by the normal of equal mean and covariance. The thesis prints
+the peak of the hit probability within each dt_obs window, see ``leg_with_gates``): at each
+sample the error distribution is cut by a gate toward the obstacles' nearest points (from
+the hull's nearest point and its corners), and the cut distribution is replaced by the
+normal of equal mean and covariance (``gate_kernel.gate_update``). The thesis prints
 (3.137)-(3.138) as unnormalised moments and rescales only the off-diagonal terms of the cut
 row by sqrt(Vd/V); here the whole state's mean and covariance are those of the truncated
 joint normal (every other state regresses linearly on y), which is what "a normal of equal
 mean and variance" means for the joint distribution and what numerical integration of the
-truncated density confirms (tests/algorithms/test_collision.py).
+truncated density confirms (tests/algorithms/test_collision.py). The planner evaluates
+Algorithm 7 on every candidate leg, so its sample loop runs compiled
+(``algorithms.gate_kernel``).
 """
 
 from __future__ import annotations
 
-import itertools
 import math
-from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
-import shapely
 from scipy.linalg import solve_continuous_lyapunov
 from scipy.special import erf, log_ndtr, ndtr
 
 from algorithms.control import Controller, design_controller
 from algorithms.error_stats import (
-    ALONG,
     CROSS,
-    HEADING,
     LegPrediction,
     ManeuverDynamics,
     covariance_propagator,
+    leg_end,
     maneuver_dynamics,
     plan_controllers,
-    predict_leg,
 )
+from algorithms.gate_kernel import STOPPED, gated_leg
 from algorithms.maneuvers import Maneuver, Plan
 from algorithms.model import VesselModel
 from algorithms.obstacles import Footprint, ObstacleMap
 
 SQRT_2PI = np.sqrt(2.0 * np.pi)
-MIN_GATE_VARIANCE = 1e-12
-"""Gate variance (m^2) below which the error is treated as deterministic."""
 
 
 class CollisionError(ValueError):
     """A system or constraint outside the validity of the absorption solution."""
-
-
-class ClearanceBelow(Exception):  # noqa: N818 (a stop signal, not an error)
-    """Raised by ``ObstacleGates`` when a leg's log P(no hit) falls below its floor."""
 
 
 def absorption_rate(
@@ -154,30 +144,6 @@ def truncated_moments(
     return p_clear, mean - sd * lam, V * np.maximum(1.0 - alpha * lam - lam**2, 0.0)
 
 
-def gate_update(
-    mean: np.ndarray, cov: np.ndarray, h: np.ndarray, limit: float
-) -> tuple[float, np.ndarray, np.ndarray]:
-    """One gate of Algorithm 7 (steps 8-12) on one error distribution.
-
-    mean (6,) and cov (6, 6) are the reference-local error e0; the run hits when the
-    output y = h . e0 >= ``limit``. With h the unit vector toward the obstacle in the
-    reference frame's [along, cross] entries this is the rotation J_d of (3.143); a heading
-    entry adds the hull point's swing with the heading error. Returns the probability of
-    clearing the gate and the mean and covariance of the normal that matches the surviving
-    distribution's moments (3.139).
-    """
-    ybar = float(h @ mean)
-    Sh = cov @ h
-    V = float(h @ Sh)
-    if V <= MIN_GATE_VARIANCE:
-        # A (nearly) deterministic error passes or hits with certainty and is not reshaped.
-        return float(ybar < limit), mean, cov
-    p_clear, y_d, V_d = truncated_moments(ybar, V, limit)
-    gain = Sh / V
-    new_cov = cov + (V_d - V) * np.outer(gain, gain)
-    return float(p_clear), mean + gain * (y_d - ybar), 0.5 * (new_cov + new_cov.T)
-
-
 def optimal_sample_time(A0: np.ndarray, W: np.ndarray, index: int = CROSS) -> float:
     """dt_obs of (3.142) for the steady error of a forward trim (Algorithm 7, steps 1-2).
 
@@ -203,210 +169,14 @@ def forward_sample_time(model: VesselModel, U: float) -> float:
     return optimal_sample_time(dyn.A0, dyn.W)
 
 
-def gate_windows(start: float, duration: float, dt_obs: float) -> np.ndarray:
-    """Leg-local edges [0, ..., duration] of the windows that the plan-time grid j dt_obs
-    cuts a leg starting at plan time ``start`` into; each window gets one gate."""
-    first = math.ceil(start / dt_obs - 1e-9)
-    grid = np.arange(first, math.ceil((start + duration) / dt_obs - 1e-9)) * dt_obs - start
-    grid = grid[(grid > 1e-9) & (grid < duration - 1e-9)]
-    return np.concatenate([[0.0], grid, [duration]])
-
-
-def window_samples(edges: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
-    """Sample times every ``step`` from each window's start (the prediction's sample points
-    within the windows ``edges``) and each sample's window index."""
-    taus = [np.arange(lo, hi - 1e-9, step) for lo, hi in itertools.pairwise(edges)]
-    return np.concatenate(taus), np.concatenate([np.full(len(t), i) for i, t in enumerate(taus)])
-
-
-@dataclass
-class ObstacleGates:
-    """The gates of Algorithm 7 on one maneuver, as a ``predict_leg`` hook (steps 5-13).
-
-    Each window of ``gate_windows`` gets one gate. The spacing (3.142) is derived for a wall
-    alongside the path, where any time in a window is as good as another; passing an
-    obstacle's corner, or right after a transition has widened the distribution, the risk
-    peaks for a second or two, and a grid of fixed phase samples it wherever it happens to
-    fall: predicted/measured 0.55 on the plan ec5b5b5b5a5b5aw(7,0) of islands_current,
-    whose stern swings past the lower island's corner between two grid times, 0.64 on
-    wall_backout's first robust plan, whose heading spread jumps at a turn's end. So at
-    every sample the hook estimates the probability of a hit there (``_risk``) and gates
-    at the first sample where it falls (just past the window's peak), or at the window's
-    last sample: 1.24 and 1.32 on those two plans, 0.92-1.08 on every scenario's chosen
-    plans (benchmarks/collision_vs_montecarlo.py). The linearised geometry is least
-    accurate at such a peak (a hull corner sweeping past an obstacle's vertex), so the
-    result depends on where the samples fall: with 0.25 s samples and steps the islands
-    plan gives 1.57.
-
-    At a gate the hull is placed at the predicted mean pose. Each obstacle within reach is
-    gated once for every hull point that may come nearest to it (``hull_constraints``);
-    ``gate_update`` cuts the distribution at each in turn, as Algorithm 7 does obstacle by
-    obstacle. ``log_clear`` accumulates log prod (1 - P_hit,j,k) of (3.144); once it falls
-    below ``stop_below`` the hook raises ``ClearanceBelow`` (the caller has no use for the
-    rest of the leg).
-    """
-
-    maneuver: Maneuver
-    obstacles: ObstacleMap
-    footprint: Footprint
-    taus: np.ndarray
-    window: np.ndarray
-    log_clear: float = 0.0
-    stop_below: float = -math.inf
-    _gated: int = -1
-    _last_risk: float = -1.0
-    _next: int = 0
-    _nominal: tuple[np.ndarray, np.ndarray] | None = None
-
-    def __call__(self, tau: float, mean: np.ndarray, cov: np.ndarray
-                 ) -> tuple[np.ndarray, np.ndarray]:
-        j = self._next
-        if not (j < len(self.taus) and self.taus[j] == tau):
-            j = int(np.argmin(np.abs(self.taus - tau)))
-        self._next = j + 1
-        w = self.window[j]
-        if not self.obstacles.polygons or self._gated == w:
-            return mean, cov
-        if j == 0 or self.window[j - 1] != w:
-            self._last_risk = -1.0
-        last = j + 1 == len(self.taus) or self.window[j + 1] != w
-        if not last:
-            risk = self._risk(j, mean, cov)
-            if not risk < self._last_risk:
-                self._last_risk = risk
-                return mean, cov
-        self._gated = w
-        ref = self.poses[j] if self.taus[j] == tau else self.maneuver.reference(tau)
-        h, limit = hull_constraints(ref, mean, cov, self.obstacles, self.footprint)
-        for k in range(len(limit)):
-            p, mean, cov = gate_update(mean, cov, h[k], float(limit[k]))
-            self.log_clear += math.log(max(p, 1e-300))
-        if self.log_clear < self.stop_below:
-            raise ClearanceBelow
-        return mean, cov
-
-    @cached_property
-    def poses(self) -> np.ndarray:
-        """The maneuver's reference poses (S, 3) at the samples."""
-        return self.maneuver.reference(self.taus)
-
-    def _risk(self, j: int, mean: np.ndarray, cov: np.ndarray) -> float:
-        """The largest single-constraint hit probability at sample j, from the constraints
-        at the nominal pose (``nominal_constraints``, once per leg): to find the peak."""
-        if self._nominal is None:
-            self._nominal = nominal_constraints(self.maneuver, self.taus, self.obstacles,
-                                                self.footprint, self.poses)
-        h, d = self._nominal[0][j], self._nominal[1][j]
-        V = ((h @ cov) * h).sum(axis=1)
-        z = (d - h @ mean) / np.sqrt(np.maximum(V, MIN_GATE_VARIANCE))
-        return float(ndtr(-z.min()))
-
-
-def nominal_constraints(
-    m: Maneuver, taus: np.ndarray, obstacles: ObstacleMap, footprint: Footprint,
-    poses: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Gate outputs h (S, R, 6) and distances d (S, R) of the hull's nearest point and its
-    corners to every obstacle (R = 5 k) at the nominal poses of m at ``taus``: the
-    constraints of ``hull_constraints`` linearised at the reference, h . e0 >= d, for
-    all samples in one vectorised geometry query. ``poses`` are m's reference poses at
-    taus when the caller has them."""
-    poses = m.reference(taus) if poses is None else poses
-    S, k = len(poses), len(obstacles.polygons)
-    corners = footprint.corners(poses)
-    dist, direction, point = obstacles.nearest_points(np.concatenate(
-        [shapely.polygons(corners), shapely.points(corners.reshape(-1, 2))]))
-    d = np.concatenate([dist[:S], dist[S:].reshape(S, 4 * k)], axis=1)
-    u = np.concatenate([direction[:S], direction[S:].reshape(S, 4 * k, 2)], axis=1)
-    arm = np.concatenate([point[:S], point[S:].reshape(S, 4 * k, 2)], axis=1) - poses[:, None, :2]
-    c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
-    h = np.zeros((S, 5 * k, 6))
-    h[..., ALONG] = c * u[..., 0] + s * u[..., 1]
-    h[..., CROSS] = -s * u[..., 0] + c * u[..., 1]
-    h[..., HEADING] = u[..., 1] * arm[..., 0] - u[..., 0] * arm[..., 1]
-    return h, d
-
-
-def hull_constraints(
-    ref: np.ndarray, mean: np.ndarray, cov: np.ndarray, obstacles: ObstacleMap,
-    footprint: Footprint,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The gate outputs h (n, 6) and limits (n,) at one gate: the hull hits when h . e0 >=
-    limit for any row (3.143, step 8).
-
-    With the hull at the mean pose, a hull point p at distance d from an obstacle, along
-    the unit vector u toward the obstacle's nearest point, moves toward it by
-    u . (R(psi_r) [x_e0, y_e0]) + psi_e0 (u x (p - centre)) to first order: the rotation
-    J_d of (3.143) plus the point's swing with the heading error. The nearest point of the
-    hull at the mean pose is not the only one that can touch: a heading error of the other
-    sign swings the other end of the hull toward the same wall. So each obstacle within
-    reach is gated for its nearest hull point and for every hull corner, leaving out a
-    constraint whose output is almost the same as (correlation above
-    IMPLIED_CORRELATION) a nearer one's, which it would only count twice.
-    """
-    c, s = math.cos(ref[2]), math.sin(ref[2])
-    ex, ey = float(mean[ALONG]), float(mean[CROSS])
-    pose = np.array([ref[0] + (c * ex - s * ey), ref[1] + (s * ex + c * ey),
-                     ref[2] + mean[HEADING]])
-    # The hull's points move with the position error and swing with the heading error by
-    # at most the half diagonal: beyond REACH_SD such sd an obstacle is not gated.
-    half_diagonal = 0.5 * math.hypot(footprint.length, footprint.width)
-    # largest eigenvalue of the (symmetric, lower triangle) position covariance
-    sxx, sxy, syy = cov[ALONG, ALONG], cov[CROSS, ALONG], cov[CROSS, CROSS]
-    lam = 0.5 * (sxx + syy) + math.hypot(0.5 * (sxx - syy), sxy)
-    reach = REACH_SD * (math.sqrt(max(lam, 0.0)) + half_diagonal * math.sqrt(
-        max(cov[HEADING, HEADING], 0.0)))
-    # No hull point is nearer an obstacle than the centre less the half diagonal.
-    if not np.any(obstacles.distance(pose[:2]) <= reach + half_diagonal):
-        return _NO_CONSTRAINTS
-    corners = footprint.corners(pose)
-    dist, direction, point = obstacles.nearest_points(np.concatenate(
-        [shapely.polygons(corners), shapely.points(corners[0])]))
-    near = np.flatnonzero(dist[0] <= reach)
-    if near.size == 0:
-        return _NO_CONSTRAINTS
-    # rows: the hull's nearest point to each near obstacle, then each corner's
-    d = np.concatenate([dist[0, near], dist[1:, near].T.ravel()])
-    u = np.concatenate([direction[0, near], np.transpose(direction[1:, near], (1, 0, 2)
-                                                         ).reshape(-1, 2)])
-    arm = np.concatenate([point[0, near], np.transpose(point[1:, near], (1, 0, 2)
-                                                       ).reshape(-1, 2)]) - pose[:2]
-    h = np.zeros((len(d), 6))
-    h[:, ALONG] = c * u[:, 0] + s * u[:, 1]
-    h[:, CROSS] = -s * u[:, 0] + c * u[:, 1]
-    h[:, HEADING] = u[:, 1] * arm[:, 0] - u[:, 0] * arm[:, 1]
-    hS = h @ cov
-    V = (hS * h).sum(axis=1)
-    far = d > REACH_SD * np.sqrt(np.maximum(V, 0.0))
-    cross, var = (hS @ h.T).tolist(), V.tolist()
-    order = np.argsort(d, kind="stable")
-    keep: list[int] = []
-    for i in order[~far[order]].tolist():
-        if not (keep and _implied(cross[i], var, i, keep)):
-            keep.append(i)
-    return h[keep], h[keep] @ mean + d[keep]
-
-
-_NO_CONSTRAINTS = (np.zeros((0, 6)), np.zeros(0))
-
-
-def _implied(cross: list[float], var: list[float], i: int, keep: list[int]) -> bool:
-    """Whether output i's correlation with any kept output exceeds IMPLIED_CORRELATION
-    (``cross`` is row i of the outputs' covariance, ``var`` their variances)."""
-    products = [var[i] * var[k] for k in keep]
-    if min(products) < 0.0:
-        raise ValueError("a gate output has negative variance")
-    return any(cross[k] > IMPLIED_CORRELATION * math.sqrt(p)
-               for k, p in zip(keep, products, strict=True))
-
-
-IMPLIED_CORRELATION = 0.99
-"""Correlation of two gate outputs above which the farther constraint is left out."""
-
-
-REACH_SD = 8.0
-"""Constraints farther than this many sd of their output from the mean are not gated: they
-would clear with probability 1 - 6e-16."""
+def leg_samples(start: float, duration: float, dt_obs: float, step: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Sample times every ``step`` from the start of a leg that starts at plan time
+    ``start``, and each sample's gate window: the index j of the plan-time window
+    [j dt_obs, (j + 1) dt_obs) it falls in. Each window gets one gate in each leg it
+    spans; every step is ``step`` long but the leg's last."""
+    taus = np.arange(0.0, duration - 1e-9, step)
+    return taus, np.floor((start + taus) / dt_obs + 1e-9).astype(np.int64)
 
 
 def leg_with_gates(
@@ -422,21 +192,62 @@ def leg_with_gates(
     footprint: Footprint,
     f_global: np.ndarray,
     max_step: float = 0.5,
-    linearize: str = "mean",
     stop_below: float = -math.inf,
 ) -> tuple[LegPrediction, float] | None:
-    """One maneuver of Algorithm 7: the leg's prediction, sampled every ``max_step`` within
-    each gate window, and log P(no hit on this leg). ``linearize`` is ``predict_leg``'s.
-    None as soon as log P(no hit) falls below ``stop_below`` (the planner's bound beyond
-    which the child is dominated anyway)."""
-    taus, window = window_samples(gate_windows(start_time, m.duration, dt_obs), max_step)
-    gates = ObstacleGates(m, obstacles, footprint, taus, window, stop_below=stop_below)
-    try:
-        leg = predict_leg(m, dyn, prev_nu, mean, cov, taus, f_global=f_global,
-                          max_step=max_step, gate=gates, linearize=linearize)
-    except ClearanceBelow:
+    """One maneuver of Algorithm 7 (steps 5-13): the leg's prediction and log P(no hit on
+    this leg), or None as soon as that falls below ``stop_below`` (the planner's bound
+    beyond which the child is dominated anyway). Raises ValueError where the prediction is
+    not finite.
+
+    The error is predicted as ``predict_leg`` does with ``linearize="mean-path"`` (the mean
+    relinearised where it is large, the covariance through the trim's cached propagators),
+    sampled every ``max_step`` from the leg's start, by the compiled loop of
+    ``gate_kernel.gated_leg``; then the termination criterion. Each gate window of
+    ``leg_samples`` gets one gate. The spacing (3.142) is derived for a wall alongside the
+    path, where any time in a window is as good as another; passing an obstacle's corner,
+    or right after a transition has widened the distribution, the risk peaks for a second
+    or two, and a grid of fixed phase samples it wherever it happens to fall:
+    predicted/measured 0.55 on the plan ec5b5b5b5a5b5aw(7,0) of islands_narrow_gap, whose
+    stern swings past the lower island's corner between two grid times, 0.64 on
+    wall_backout's first robust plan, whose heading spread jumps at a turn's end. So at
+    every sample the kernel estimates the probability of a hit there and gates at the
+    first sample where it falls (just past the window's peak), or at the window's last
+    sample (benchmarks/collision_vs_montecarlo.py prints the result against the Monte
+    Carlo). At a gate the hull is placed at the predicted mean pose; each obstacle within
+    reach is gated once for every hull point that may come nearest to it (its nearest
+    point and each corner: a heading error of either sign swings one end of the hull
+    toward a wall alongside), leaving out a constraint whose output is almost the same as
+    a nearer one's, and the distribution is cut at each in turn, as Algorithm 7 does
+    obstacle by obstacle; log P(no hit) accumulates log prod (1 - P_hit,j,k) of (3.144).
+    """
+    taus, window = leg_samples(start_time, m.duration, dt_obs, max_step)
+    mean = mean - np.concatenate([m.nu_r - prev_nu, np.zeros(3)])  # (3.75)
+    span = np.diff(np.append(taus, m.duration))
+    edges = obstacles.edges
+    out_mean = np.empty((len(taus), 6))
+    out_cov = np.empty((len(taus), 6, 6))
+    status, log_clear, mean, cov = gated_leg(
+        mean, np.ascontiguousarray(cov), m.nu_r, m.start, m.reference(taus), f_global, taus,
+        window, span, max_step, dyn.A0, dyn.d, dyn.W, *_step_propagators(dyn, max_step),
+        0.5 * footprint.length, 0.5 * footprint.width, edges.edges, edges.starts, stop_below,
+        out_mean, out_cov)
+    if status == STOPPED:
         return None
-    return leg, gates.log_clear
+    mean, cov = leg_end(dyn, m, mean, cov, f_global, "mean-path")
+    if not (np.isfinite(log_clear) and np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
+        raise ValueError(f"the predicted error on maneuver '{m.letter}' is not finite: the "
+                         "plan leaves the model's domain")
+    return LegPrediction(taus, out_mean, out_cov, mean, cov), log_clear
+
+
+def _step_propagators(dyn: ManeuverDynamics, h: float) -> tuple[np.ndarray, ...]:
+    """A trim's propagators over a whole step h for ``gated_leg``: the linear mean (3.74),
+    Phi and Qd (3.62), and the half- and whole-step integrators."""
+    key = ("kernel", h)
+    if key not in dyn.cache:
+        dyn.cache[key] = tuple(np.ascontiguousarray(x) for x in (
+            *dyn.cached_step(h), *dyn.cached_integrator(0.5 * h), *dyn.cached_integrator(h)))
+    return dyn.cache[key]
 
 
 def plan_collision_probability(
@@ -447,12 +258,10 @@ def plan_collision_probability(
     *,
     dt_obs: float | None = None,
     controllers: tuple[Controller, ...] | None = None,
-    linearize: str = "mean",
 ) -> float:
     """Phit of (3.144) for a whole plan (Algorithm 7), leg by leg as the planner does it.
 
-    dt_obs defaults to (3.142) for the vessel's forward trim b at the plan's speed;
-    ``linearize`` is ``predict_leg``'s (the planner uses ``PLANNER_LINEARIZE``).
+    dt_obs defaults to (3.142) for the vessel's forward trim b at the plan's speed.
     """
     controllers = plan_controllers(model, plan) if controllers is None else controllers
     f_global = np.array([model.param("fU"), model.param("fV")])
@@ -465,6 +274,6 @@ def plan_collision_probability(
     for m, start, ctrl in zip(plan.maneuvers, plan.starts, controllers, strict=True):
         leg, lc = leg_with_gates(m, dyns[id(ctrl)], prev_nu, mean, cov, start_time=start,
                                  dt_obs=dt_obs, obstacles=obstacles, footprint=footprint,
-                                 f_global=f_global, linearize=linearize)
+                                 f_global=f_global)
         mean, cov, prev_nu, log_clear = leg.end_mean, leg.end_cov, m.nu_r, log_clear + lc
     return float(-np.expm1(log_clear))

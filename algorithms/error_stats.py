@@ -19,7 +19,6 @@ cross-track error that an early or late switch on a turn creates.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -34,7 +33,8 @@ from algorithms.control import (
     closed_loop_matrix,
     design_controller,
 )
-from algorithms.maneuvers import ALONG_TRACK_END, HEADING_END, Maneuver, Plan, relative
+from algorithms.error_flow import jacobian, remainder, switch
+from algorithms.maneuvers import ALONG_TRACK_END, HEADING_END, Maneuver, Plan
 from algorithms.model import VesselModel
 
 ALONG, CROSS, HEADING = 3, 4, 5
@@ -70,33 +70,6 @@ def covariance_propagator(A0: np.ndarray, W: np.ndarray, h: float) -> tuple[np.n
         return Phi, 0.5 * (Qd + Qd.T)
     Phi_half, Qd_half = covariance_propagator(A0, W, h / 2.0)
     return Phi, Phi_half @ Qd_half @ Phi_half.T + Qd_half
-
-
-def affine_propagator(
-    A: np.ndarray, W: np.ndarray, c: np.ndarray, h: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Phi = e^{A h}, Qd and g = int_0^h e^{A s} c ds for e' = A e + c + w, in one exponential.
-
-    The block-triangular matrix [[0, 0, c^T], [0, -A, W], [0, 0, A^T]] (Van Loan) holds
-    int c^T e^{A^T s} ds in its first row, e^{-A h} Qd... in its middle and e^{A^T h} last,
-    so a step costs one 13x13 exponential. Long steps on fast dynamics, where e^{-A h}
-    loses precision, go through ``covariance_propagator`` instead.
-    """
-    n = A.shape[0]
-    if h * np.abs(A).sum(axis=0).max() > 20.0:
-        Phi, Qd = covariance_propagator(A, W, h)
-        Z = np.zeros((n + 1, n + 1))
-        Z[:n, :n], Z[:n, n] = A, c
-        return Phi, Qd, expm(Z * h)[:n, n]
-    N = np.zeros((2 * n + 1, 2 * n + 1))
-    N[0, n + 1:] = c
-    N[1:n + 1, 1:n + 1] = -A
-    N[1:n + 1, n + 1:] = W
-    N[n + 1:, n + 1:] = A.T
-    E = expm(N * h)
-    Phi = E[n + 1:, n + 1:].T
-    Qd = Phi @ E[1:n + 1, n + 1:]
-    return Phi, 0.5 * (Qd + Qd.T), E[0, n + 1:]
 
 
 def covariance_at(A0: np.ndarray, W: np.ndarray, Sigma0: np.ndarray, t: float) -> np.ndarray:
@@ -268,52 +241,6 @@ def _force_in_reference(f_global: np.ndarray, psi_r: float) -> np.ndarray:
     return np.array([c * f_global[0] + s * f_global[1], -s * f_global[0] + c * f_global[1]])
 
 
-def _jacobian(dyn: ManeuverDynamics, nu_r: np.ndarray, mean: np.ndarray, f_ref: np.ndarray
-              ) -> np.ndarray:
-    """Jacobian of the exact error dynamics at ``mean``.
-
-    The exact reference-local kinematics are [x, y]' = R(psi_e) [u, v] - [u_r, v_r]
-    + r_r [y, -x] and the force is R(psi_e)^T J(psi_r)^T F; (3.52) keeps their first order
-    at e0 = 0. Far from it (a start from rest, a large velocity step at a transition) the
-    products psi_e u_e matter.
-    """
-    psi = float(mean[HEADING])
-    u, v, r_r = float(nu_r[0] + mean[0]), float(nu_r[1] + mean[1]), float(nu_r[2])
-    c, s = math.cos(psi), math.sin(psi)
-    fx, fy = float(f_ref[0]), float(f_ref[1])
-    A = dyn.A0.copy()
-    A[ALONG] = (c, -s, 0.0, 0.0, r_r, -s * u - c * v)
-    A[CROSS] = (s, c, 0.0, -r_r, 0.0, c * u - s * v)
-    A[0, HEADING] += -s * fx + c * fy
-    A[1, HEADING] += -c * fx - s * fy
-    return A
-
-
-def _local_step(
-    dyn: ManeuverDynamics, nu_r: np.ndarray, mean: np.ndarray, f_ref: np.ndarray, h: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(Phi, Qd, g) of the dynamics linearised at ``mean``: e(h) = Phi e(0) + g exactly for
-    that linear system (an exponential Rosenbrock step)."""
-    A = _jacobian(dyn, nu_r, mean, f_ref)
-    rhs = dyn.A0 @ mean + dyn.d + _remainder(nu_r, mean, f_ref)
-    rhs[:2] += f_ref
-    return affine_propagator(A, dyn.W, rhs - A @ mean, h)
-
-
-def _local_flow(
-    dyn: ManeuverDynamics, nu_r: np.ndarray, mean: np.ndarray, f_ref: np.ndarray, h: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """(Phi, g) of ``_local_step`` without the covariance: one 7x7 exponential of the
-    linearised system augmented with its constant input (the switch time's Newton steps)."""
-    A = _jacobian(dyn, nu_r, mean, f_ref)
-    rhs = dyn.A0 @ mean + dyn.d + _remainder(nu_r, mean, f_ref)
-    rhs[:2] += f_ref
-    Z = np.zeros((7, 7))
-    Z[:6, :6], Z[:6, 6] = A, rhs - A @ mean
-    E = expm(Z * h)
-    return E[:6, :6], E[:6, 6]
-
-
 def reference_pose(m: Maneuver, tau: float) -> tuple[float, float, float]:
     """``m.reference(tau)`` for one scalar tau, in plain floats (no array overhead)."""
     u, v, r = (float(x) for x in m.nu_r)
@@ -329,29 +256,11 @@ def reference_pose(m: Maneuver, tau: float) -> tuple[float, float, float]:
     return X + c * dx - s * dy, Y + s * dx + c * dy, psi + rt
 
 
-def _remainder(nu_r: np.ndarray, mean: np.ndarray, f_ref: np.ndarray) -> np.ndarray:
-    """What the exact error dynamics add to A0 e + d + J1^T F at ``mean``: the force's
-    rotation by psi_e and the kinematics beyond first order (see ``_jacobian``)."""
-    ue, ve, psi = float(mean[0]), float(mean[1]), float(mean[HEADING])
-    ur, vr = float(nu_r[0]), float(nu_r[1])
-    c, s = math.cos(psi), math.sin(psi)
-    u, v = ur + ue, vr + ve
-    fx, fy = float(f_ref[0]), float(f_ref[1])
-    return np.array([
-        c * fx + s * fy - fx,
-        -s * fx + c * fy - fy,
-        0.0,
-        c * u - s * v - ur - ue + vr * psi,
-        s * u + c * v - vr - ve - ur * psi,
-        0.0,
-    ])
-
-
 def _gaussian_correction(nu_r: np.ndarray, mean: np.ndarray, cov: np.ndarray, f_ref: np.ndarray
                          ) -> np.ndarray:
     """E[g(e)] - g(E[e]) for the terms g of the exact error dynamics that are nonlinear in
-    the error (the rotations by psi_e of the velocity and of the force; see ``_jacobian``),
-    with e ~ N(mean, cov).
+    the error (the rotations by psi_e of the velocity and of the force; see
+    ``error_flow.jacobian``), with e ~ N(mean, cov).
 
     For jointly normal (x, psi), E[x e^{i psi}] = (E[x] + i Cov(x, psi)) E[e^{i psi}] and
     E[e^{i psi}] = e^{i mu - sigma^2 / 2} (Stein's lemma), so the expectation is exact. The
@@ -398,81 +307,20 @@ def _midpoint_step(
     f_global: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Mean after h by the exponential midpoint rule on the exact error dynamics, with the
-    midpoint error and force at which ``_jacobian`` gives the covariance step.
+    midpoint error and force at which ``error_flow.jacobian`` gives the covariance step.
 
-    e(h) = e^{A0 h} e + int e^{A0 s} ds (d + J1^T F + N(e_mid)), with the remainder N of the
-    exact dynamics (``_remainder``) taken at a predicted midpoint: second order in h, and it
-    reuses the maneuver's cached propagators instead of an exponential per step.
+    e(h) = e^{A0 h} e + int e^{A0 s} ds (d + J1^T F + N(e_mid)), with the remainder N of
+    the exact dynamics (``error_flow.remainder``) taken at a predicted midpoint: second
+    order in h, and it reuses the maneuver's cached propagators instead of an exponential per step.
     """
     f_mid = _force_in_reference(f_global, m.start[2] + m.nu_r[2] * (tau + 0.5 * h))
     forcing = dyn.d.copy()
     forcing[:2] += f_mid
     Phi_half, Gam_half = dyn.cached_integrator(0.5 * h)
     Phi, Gam = dyn.cached_integrator(h)
-    e_mid = Phi_half @ mean + Gam_half @ (forcing + _remainder(m.nu_r, mean, f_mid))
-    new_mean = Phi @ mean + Gam @ (forcing + _remainder(m.nu_r, e_mid, f_mid))
+    e_mid = Phi_half @ mean + Gam_half @ (forcing + remainder(m.nu_r, mean, *f_mid))
+    new_mean = Phi @ mean + Gam @ (forcing + remainder(m.nu_r, e_mid, *f_mid))
     return new_mean, e_mid, f_mid
-
-
-def _switch(
-    dyn: ManeuverDynamics,
-    m: Maneuver,
-    mean: np.ndarray,
-    cov: np.ndarray,
-    f_global: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and covariance at the moment the termination criterion fires (3.6.6).
-
-    The executor keeps tracking the maneuver's reference past its planned end (or has left
-    it early) until the along-track position, or the heading, relative to the planned end
-    pose is zero. Here the mean error is propagated by the maneuver's own error dynamics
-    over that time shift (found by three Newton steps), and the vehicle's pose is then
-    expressed relative to the end pose: on a turn the arc travelled during a late switch
-    bends into cross-track error, which the linear map misses. The covariance is carried
-    by the same dynamics over the time shift (transport only when the switch is early),
-    then mapped by ``termination_map`` at that point.
-    """
-    index = ALONG if m.letter in ALONG_TRACK_END else HEADING
-    shift = 0.0
-    start_mean = mean
-    end = m.end
-    for _ in range(3):
-        ref = reference_pose(m, m.duration + shift)
-        c, s = math.cos(ref[2]), math.sin(ref[2])
-        ea, ec = float(mean[ALONG]), float(mean[CROSS])
-        pose = (ref[0] + (c * ea - s * ec), ref[1] + (s * ea + c * ec),
-                ref[2] + float(mean[HEADING]))
-        rel = relative(end, pose)
-        rate = m.nu_r[0] + mean[0] if index == ALONG else m.nu_r[2] + mean[2]
-        value = rel[0] if index == ALONG else rel[2]
-        if abs(rate) < 1e-9 or abs(value) < 1e-9:
-            break
-        h = -value / rate
-        f_mid = _force_in_reference(f_global, m.start[2] + m.nu_r[2] * (m.duration + shift))
-        Phi, g = _local_flow(dyn, m.nu_r, mean, f_mid, h)
-        mean = Phi @ mean + g
-        shift += h
-    out = mean.copy()
-    out[3:] = rel
-    out[index] = 0.0
-    if abs(shift) > 1e-9:
-        f_mid = _force_in_reference(f_global, end[2])
-        Phi, Qd, _ = _local_step(dyn, m.nu_r, start_mean, f_mid, shift)
-        cov = Phi @ cov @ Phi.T + (Qd if shift > 0 else 0.0)
-    # The transported errors are in the reference frame at T + shift, turned by r_r shift
-    # from the end pose's frame, in which the criterion is tested and the next maneuver
-    # starts; there the vehicle moves at its velocity turned by its heading relative to it.
-    c, s = np.cos(m.nu_r[2] * shift), np.sin(m.nu_r[2] * shift)
-    to_end = np.eye(6)
-    to_end[ALONG:CROSS + 1, ALONG:CROSS + 1] = [[c, -s], [s, c]]
-    u, v, r = m.nu_r + mean[:3]
-    ch, sh = np.cos(rel[2]), np.sin(rel[2])
-    M = termination_map(m.letter, np.array([ch * u - sh * v, sh * u + ch * v, r])) @ to_end
-    return out, M @ cov @ M.T
-
-
-Gate = Callable[[float, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
-"""A hook applied to (tau, mean, cov) at a leg's sample points; returns the new (mean, cov)."""
 
 
 @dataclass(frozen=True)
@@ -502,20 +350,19 @@ def predict_leg(
     f_global: np.ndarray,
     linearize: str = "mean",
     max_step: float = np.inf,
-    gate: Gate | None = None,
 ) -> LegPrediction:
     """One maneuver of Algorithm 5, from the previous maneuver's end state.
 
     The mean first jumps by the change of reference velocity from ``prev_nu`` (3.75; the
     plan's start velocity for the first maneuver, with a zero mean). Between the sample
     points ``taus`` (starting at 0) the error is propagated in steps of at most
-    ``max_step``; ``gate`` may change the distribution at each sample (Algorithm 7). Every
-    step is exact for the dynamics linearised at the reference (``"reference"``, and
-    wherever the mean is small), or, where the mean is large, by the exponential midpoint
-    rule with the covariance through the Jacobian at the midpoint (``"mean"``) or through
-    the reference linearisation's cached propagator (``"mean-path"``: no exponential per
-    step, for the planner). The termination criterion closes the leg, at the shifted switch
-    time unless ``"reference"``.
+    ``max_step``. Every step is exact for the dynamics linearised at the reference
+    (``"reference"``, and wherever the mean is small), or, where the mean is large, by the
+    exponential midpoint rule with the covariance through the Jacobian at the midpoint
+    (``"mean"``) or through the reference linearisation's cached propagator
+    (``"mean-path"``: no exponential per step; ``collision.leg_with_gates`` runs it
+    compiled, with the gates of Algorithm 7). The termination criterion closes the leg, at
+    the shifted switch time unless ``"reference"``.
     """
     if linearize not in LINEARIZATIONS:
         raise ValueError(f"linearize must be one of {LINEARIZATIONS}, got {linearize!r}")
@@ -524,23 +371,37 @@ def predict_leg(
     edges = np.append(taus, m.duration)
     out_mean, out_cov = [], []
     for j, tau0 in enumerate(np.asarray(taus, dtype=float).tolist()):
-        # no step or gate changes an array in place: the samples need no copies
+        # no step changes an array in place: the samples need no copies
         out_mean.append(mean)
         out_cov.append(cov)
-        if gate is not None:
-            mean, cov = gate(tau0, mean, cov)
         span = edges[j + 1] - tau0
         pieces = max(1, math.ceil(span / max_step - 1e-9))
         h = span / pieces
         for i in range(pieces):
             mean, cov = _step(dyn, m, mean, cov, tau0 + i * h, h, f_global, linearize)
-    T_end = termination_map(m.letter, m.nu_r)
-    if T_end is not None and linearize != "reference":
-        mean, cov = _switch(dyn, m, mean, cov, f_global)
-    elif T_end is not None:
-        mean, cov = T_end @ mean, T_end @ cov @ T_end.T
+    mean, cov = leg_end(dyn, m, mean, cov, f_global, linearize)
     return LegPrediction(np.asarray(taus, dtype=float), np.array(out_mean), np.array(out_cov),
                          mean, cov)
+
+
+def leg_end(
+    dyn: ManeuverDynamics,
+    m: Maneuver,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    f_global: np.ndarray,
+    linearize: str,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and covariance after maneuver m's termination criterion (3.6.6): at the
+    shifted switch time (``error_flow.switch``), or by the linear map alone for
+    ``"reference"``."""
+    T_end = termination_map(m.letter, m.nu_r)
+    if T_end is None:
+        return mean, cov
+    if linearize != "reference":
+        return switch(mean, np.ascontiguousarray(cov), m.nu_r, m.start, m.duration,
+                      m.letter in ALONG_TRACK_END, dyn.A0, dyn.d, dyn.W, f_global)
+    return T_end @ mean, T_end @ cov @ T_end.T
 
 
 def _step(
@@ -565,7 +426,7 @@ def _step(
         mean = (M @ np.concatenate([mean, [1.0], g]))[:6]
     elif linearize == "mean":
         mean, e_mid, f_mid = _midpoint_step(dyn, m, mean, tau, h, f_global)
-        A = _jacobian(dyn, m.nu_r, e_mid, f_mid)
+        A = jacobian(dyn.A0, m.nu_r, e_mid, *f_mid)
         Phi, Qd = (x[0] for x in _batch_covariance_steps(A[None], dyn.W, np.array([h])))
     else:
         mean = _midpoint_step(dyn, m, mean, tau, h, f_global)[0]
@@ -597,7 +458,7 @@ def predict(
 
     ``linearize="reference"`` is the thesis's method: one linearisation per maneuver at
     e0 = 0, closed form (3.74)/(3.65) per step. ``"mean"`` (default) relinearises at the
-    predicted mean wherever it is large (``_local_step``), which the Monte Carlo of the
+    predicted mean wherever it is large (``_step``), which the Monte Carlo of the
     nonlinear plant shows is needed after a start from rest and at large velocity steps.
     """
     controllers = plan_controllers(model, plan) if controllers is None else controllers

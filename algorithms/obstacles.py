@@ -16,6 +16,8 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
+from algorithms.hull_geometry import ObstacleEdges
+
 HULL_LENGTH = 1.25
 HULL_WIDTH = 0.25
 """Default footprint (m): the thesis vessel's length, and our chosen beam."""
@@ -65,6 +67,11 @@ class ObstacleMap:
         geom = shapely.union_all(list(self.polygons))
         shapely.prepare(geom)
         return geom
+
+    @cached_property
+    def edges(self) -> ObstacleEdges:
+        """The obstacles' ring edges as arrays, for the compiled gates."""
+        return ObstacleEdges.from_polygons(self.polygons)
 
     def contains(self, points: np.ndarray) -> np.ndarray:
         """Whether each point (n, 2) is inside (or on the edge of) an obstacle."""

@@ -29,7 +29,6 @@ from algorithms.collision import leg_with_gates, optimal_sample_time, plan_colli
 from algorithms.control import Controller, design_controller
 from algorithms.error_stats import (
     HEADING,
-    LINEARIZATIONS,
     ErrorPrediction,
     ManeuverDynamics,
     maneuver_dynamics,
@@ -56,15 +55,10 @@ from algorithms.scenario import Scenario
 NO_PLAN_REASONS = frozenset({"start_in_obstacle", "goal_in_obstacle", "unreachable",
                              "budget_exhausted"})
 MAX_ITERATIONS = 2000
-"""Default search budget (expansions): islands_current's robust plan needs about 800, since
+"""Default search budget (expansions): islands_narrow_gap's robust plan needs about 900, since
 the heuristic (time alone) cannot see the gap's collision risk."""
 MAX_MEAN_HEADING = 0.5
 """Predicted mean heading error (rad) beyond which a branch is outside the model's domain."""
-PLANNER_LINEARIZE = "mean-path"
-"""The planner's leg prediction (``predict_leg``): the mean relinearised where it is large,
-as ``predict`` does, but the covariance through each trim's cached reference-linearised
-propagators instead of one matrix exponential per step; benchmarks/collision_vs_montecarlo.py
-prints the Phit of both against the Monte Carlo."""
 CHECK_STEP_S = 0.25
 """Spacing of the hull poses tested against the obstacles along a nominal maneuver."""
 CELL_HEADING = math.radians(15.0)
@@ -101,7 +95,6 @@ class PlanningProblem:
     cw: float = 1.0
     max_iterations: int = MAX_ITERATIONS
     max_step: float = 0.5
-    linearize: str = PLANNER_LINEARIZE
 
     def __post_init__(self) -> None:
         if self.start_letter not in TRIM_GRID:
@@ -110,8 +103,6 @@ class PlanningProblem:
             raise PlanError(f"waypoint discount cw must be in (0, 1], got {self.cw}")
         if self.max_iterations < 1:
             raise PlanError(f"max_iterations must be at least 1, got {self.max_iterations}")
-        if self.linearize not in LINEARIZATIONS:
-            raise PlanError(f"linearize must be one of {LINEARIZATIONS}, got {self.linearize!r}")
 
     @property
     def offset(self) -> float:
@@ -313,14 +304,15 @@ class _Search:
                             m, self.dyn[m.letter], nu, mean, cov, start_time=T,
                             dt_obs=self.dt_obs, obstacles=self.obstacles,
                             footprint=p.footprint, f_global=self.f_global, max_step=p.max_step,
-                            linearize=p.linearize, stop_below=floor - log_clear)
+                            stop_below=floor - log_clear)
                 except (ValueError, np.linalg.LinAlgError):
                     return None
                 if out is None:
                     return None
                 leg, lc = out
                 mean, cov, log_clear = leg.end_mean, leg.end_cov, log_clear + lc
-                if not (np.all(np.isfinite(cov)) and abs(mean[HEADING]) < MAX_MEAN_HEADING):
+                if not (np.all(np.isfinite(cov)) and np.all(np.isfinite(mean))
+                        and abs(mean[HEADING]) < MAX_MEAN_HEADING):
                     return None
             nu, T = m.nu_r, T + m.duration
             T_cost += (p.cw if m.letter == "w" else 1.0) * m.duration
@@ -456,8 +448,7 @@ def _result(search: _Search, nodes: list[_Node], i: int, iterations: int,
     controllers = tuple(search.controllers[m.letter] for m in chosen.maneuvers)
     if search.time_only:
         p_hit = plan_collision_probability(chosen, p.vessel, search.obstacles, p.footprint,
-                                           dt_obs=search.dt_obs, controllers=controllers,
-                                           linearize=p.linearize)
+                                           dt_obs=search.dt_obs, controllers=controllers)
     else:
         p_hit = float(-math.expm1(node.log_clear))
     prediction = predict(chosen, p.vessel, controllers=controllers)

@@ -4,8 +4,8 @@
    sinusoidal constraint from t0 = 5 s; predicted and measured survival, worst gap.
 2. Algorithm 7 on every planning scenario's robust and time-only plans against the
    nonlinear plant, hull contact tested every control period: Phit as the planner predicts
-   it (PLANNER_LINEARIZE) and with predict's default linearize="mean", the measured rate
-   with its 95% Clopper-Pearson interval, and the ratios; then robust against time-only.
+   it, the measured rate with its 95% Clopper-Pearson interval, and the ratio; then robust
+   against time-only.
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/collision_vs_montecarlo.py [RUNS]
 """
@@ -16,11 +16,11 @@ import sys
 
 import numpy as np
 
-from algorithms.collision import plan_collision_probability, survival_probability
+from algorithms.collision import survival_probability
 from algorithms.error_stats import plan_controllers, predict
 from algorithms.obstacles import ObstacleMap
 from algorithms.plan_io import format_plan
-from algorithms.planner import PLANNER_LINEARIZE, PlanningProblem, plan
+from algorithms.planner import PlanningProblem, plan
 from algorithms.scenario import load_scenario
 from sim.collisions import clopper_pearson, hull_contact
 from sim.montecarlo import run_plan
@@ -60,8 +60,7 @@ def _verdict(pred: float, rate: float) -> str:
 
 
 def part2(runs: int) -> None:
-    print(f"\nAlgorithm 7 vs {runs}-run Monte Carlo of the nonlinear plant (hull contact); "
-          f"Phit as planned ({PLANNER_LINEARIZE}) and with linearize=mean")
+    print(f"\nAlgorithm 7 vs {runs}-run Monte Carlo of the nonlinear plant (hull contact)")
     table = []
     for name in SCENARIOS:
         sc = load_scenario(f"scenarios/{name}.toml")
@@ -71,8 +70,6 @@ def part2(runs: int) -> None:
         for time_only in (False, True):
             res = plan(problem, time_only=time_only)
             p = res.plan
-            p_mean = plan_collision_probability(p, sc.vessel, obstacles, problem.footprint,
-                                                linearize="mean")
             pred = predict(p, sc.vessel)
             mc = run_plan(p, plan_controllers(sc.vessel, p), sc.vessel, runs=runs,
                           samples=(pred.maneuver, pred.tau), seed=11,
@@ -82,11 +79,10 @@ def part2(runs: int) -> None:
             rate = hits / runs
             rates[time_only] = (rate, lo, hi, res.duration, res.p_hit)
             ratio = res.p_hit / rate if rate > 0 else float("nan")
-            ratio_m = p_mean / rate if rate > 0 else float("nan")
             print(f"  {name:16s} {'time-only' if time_only else 'robust':9s} "
-                  f"{format_plan(p)}\n    T {res.duration:5.1f} s  predicted {res.p_hit:6.2%} "
-                  f"(mean {p_mean:6.2%})  measured {rate:6.2%} [{lo:.2%}, {hi:.2%}]  "
-                  f"ratio {ratio:5.2f} (mean {ratio_m:5.2f})  {_verdict(res.p_hit, rate)}")
+                  f"{format_plan(p)}\n    T {res.duration:5.1f} s  predicted {res.p_hit:6.2%}  "
+                  f"measured {rate:6.2%} [{lo:.2%}, {hi:.2%}]  ratio {ratio:5.2f}  "
+                  f"{_verdict(res.p_hit, rate)}")
         table.append((name, rates[False], rates[True]))
     print("\nRobust vs time-only (measured collision rate, 95% interval)")
     print(f"  {'scenario':16s} {'robust T':>8s} {'rate':>22s} | {'time-only T':>11s} "

@@ -1,19 +1,18 @@
 """Planner speed per scenario: iterations, wall time, ms per iteration, and the time-only
 planner's time in the same run (issue 3; thesis 19-47 ms per iteration in 2009 Java).
 
-The robust planner runs twice: with its own leg prediction (``PLANNER_LINEARIZE``, the
-covariance through each trim's cached propagators) and with ``predict``'s default
-``linearize="mean"`` (one matrix exponential per 0.5 s step where the mean is large), so
-the ratio of the two is measured in one run.
+The first plan of a process also loads the compiled leg kernel (numba's cache, or a
+compilation when there is none); that one-off cost is printed on its own line and kept
+out of the scenario times.
 
 ``--baseline REV`` also runs the same scenarios on the ``algorithms`` package of git
 revision REV (extracted to a temporary directory, run in a subprocess) and says whether
 each chosen plan and its Phit are unchanged, so a speed-up is measured before and after
 in one run. ``--repeat N`` plans each scenario N times and keeps the fastest, for a
-shared, noisy machine:
+shared, noisy machine; ``--stress`` adds islands_narrow_gap:
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/planner_speed.py [--baseline REV] \
-        [--repeat N]
+        [--repeat N] [--stress]
 """
 
 from __future__ import annotations
@@ -24,17 +23,21 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ["wall_backout", "islands_current", "narrow_passage", "channel_turn"]
-MODES = ("robust", "mean", "time_only")
+STRESS = ["islands_narrow_gap"]
+"""Beyond issue 3's four: a search the time-only heuristic cannot direct (about 900
+iterations)."""
+MODES = ("robust", "time_only")
 
 
-def measure(repeat: int = 1) -> list[dict]:
-    """Each scenario's robust, robust (linearize="mean") and time-only runs, the fastest of
-    ``repeat``, on the ``algorithms`` package first on sys.path and the scenarios of the
-    working directory."""
+def measure(repeat: int = 1, names: list[str] = SCENARIOS) -> list[dict]:
+    """Each scenario's robust and time-only runs, the fastest of ``repeat``, on the
+    ``algorithms`` package first on sys.path and the scenarios of the working directory;
+    the first row is the warm-up plan that loads the compiled code."""
     from algorithms.plan_io import format_plan
     from algorithms.planner import PlanningProblem, PlanResult, plan
     from algorithms.scenario import load_scenario
@@ -43,12 +46,13 @@ def measure(repeat: int = 1) -> list[dict]:
         return min((plan(problem, time_only=time_only) for _ in range(repeat)),
                    key=lambda r: r.wall_time_s)
 
-    rows = []
-    for name in SCENARIOS:
+    t0 = time.perf_counter()
+    plan(PlanningProblem.from_scenario(load_scenario("scenarios/eccbaw.toml")))
+    rows = [{"scenario": "warm-up", "wall_s": time.perf_counter() - t0}]
+    for name in names:
         sc = load_scenario(f"scenarios/{name}.toml")
         runs = {
             "robust": fastest(PlanningProblem.from_scenario(sc)),
-            "mean": fastest(PlanningProblem.from_scenario(sc, linearize="mean")),
             "time_only": fastest(PlanningProblem.from_scenario(sc), time_only=True),
         }
         rows.append({"scenario": name, **{
@@ -58,14 +62,15 @@ def measure(repeat: int = 1) -> list[dict]:
     return rows
 
 
-def baseline(rev: str, repeat: int) -> list[dict]:
-    """``measure(repeat)`` on the algorithms package and scenarios of git revision rev."""
+def baseline(rev: str, repeat: int, names: list[str]) -> list[dict]:
+    """``measure(repeat, names)`` on the algorithms package and scenarios of git revision
+    rev."""
     with tempfile.TemporaryDirectory() as tmp:
         archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev, "algorithms",
                                   "scenarios"], check=True, capture_output=True).stdout
         subprocess.run(["tar", "-x", "-C", tmp], input=archive, check=True)
         out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--json",
-                              "--repeat", str(repeat)],
+                              "--repeat", str(repeat), *names],
                              cwd=tmp, env={**os.environ, "PYTHONPATH": tmp}, check=True,
                              capture_output=True, text=True).stdout
     return json.loads(out)
@@ -76,25 +81,21 @@ def _cols(r: dict) -> str:
 
 
 def print_table(rows: list[dict], title: str) -> None:
-    from algorithms.planner import PLANNER_LINEARIZE
-
-    print(title)
-    print(f"{'':16s} {'robust (' + PLANNER_LINEARIZE + ')':>21s} | {'robust (mean)':>21s} | "
-          f"{'':7s} | {'time-only':>21s} |")
+    warm, *rows = rows
+    print(f"{title} (first plan of the process, loading the compiled code: "
+          f"{warm['wall_s']:.2f} s)")
+    print(f"{'':16s} {'robust':>21s} | {'time-only':>21s} |")
     print(f"{'scenario':16s} {'iter':>5s} {'wall s':>7s} {'ms/it':>7s} | {'iter':>5s} "
-          f"{'wall s':>7s} {'ms/it':>7s} | {'speedup':>7s} | {'iter':>5s} {'wall s':>7s} "
-          f"{'ms/it':>7s} | robust plan")
+          f"{'wall s':>7s} {'ms/it':>7s} | robust plan")
     for row in rows:
-        r, m, t = (row[mode] for mode in MODES)
-        print(f"{row['scenario']:16s} {_cols(r)} | {_cols(m)} | "
-              f"{m['wall_s'] / r['wall_s']:6.1f}x | {_cols(t)} | {r['plan']}"
-              + ("" if m["plan"] == r["plan"] else f" (mean: {m['plan']})"))
+        r, t = (row[mode] for mode in MODES)
+        print(f"{row['scenario']:16s} {_cols(r)} | {_cols(t)} | {r['plan']}")
 
 
 def compare(new: list[dict], old: list[dict], rev: str) -> None:
     """Per scenario and mode: speed-up over rev, and whether plan and Phit are unchanged."""
     print(f"against {rev}: speed-up of the wall time; plan unchanged; relative change of Phit")
-    for a, b in zip(new, old, strict=True):
+    for a, b in zip(new[1:], old[1:], strict=True):
         cells = []
         for mode in MODES:
             x, y = a[mode], b[mode]
@@ -110,13 +111,17 @@ def main() -> None:
                         help="also run git revision REV's planner and compare")
     parser.add_argument("--repeat", type=int, default=1, metavar="N",
                         help="plan each scenario N times and keep the fastest")
+    parser.add_argument("--stress", action="store_true",
+                        help=f"also plan the stress case(s) {', '.join(STRESS)}")
     parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("names", nargs="*", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    names = args.names or SCENARIOS + (STRESS if args.stress else [])
     if args.json:
-        json.dump(measure(args.repeat), sys.stdout)
+        json.dump(measure(args.repeat, names), sys.stdout)
         return
-    old = baseline(args.baseline, args.repeat) if args.baseline else None
-    new = measure(args.repeat)
+    old = baseline(args.baseline, args.repeat, names) if args.baseline else None
+    new = measure(args.repeat, names)
     print_table(new, "this tree")
     if old is not None:
         print()

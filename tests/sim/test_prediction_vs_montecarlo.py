@@ -58,3 +58,24 @@ def test_thesis_linearisation_misses_the_start_from_rest():
                   samples=(pred.maneuver, pred.tau), seed=5)
     cross = compare(pred, mc, "cross", floor=0.1 * float(pred.std(CROSS).max()))
     assert cross.worst_mean_gap > 0.5
+
+
+@pytest.mark.slow
+def test_a_reversal_switches_where_the_executor_does():
+    # Reverse 5 s, then a short forward turn: the vehicle is still backing up at the
+    # turn's planned end, ahead of its end pose, so its along-track criterion fired before
+    # (execution.finished). A Newton iteration on the switch time diverged here (cross sd
+    # off by 3.6x, heading mean by 3.7 sd, in this test's Monte Carlo); the marched switch
+    # of error_flow.switch measured 0.28 and 0.10 (cross-track mean 0.14 sd): tolerances
+    # are those plus three standard errors.
+    sc = load_scenario("scenarios/wall_backout.toml")
+    plan = sc.plan(*parse_plan("ei5cw(0.075,-0.625)c5a5b5b5"))
+    pred = predict(plan, sc.vessel)
+    mc = run_plan(plan, plan_controllers(sc.vessel, plan), sc.vessel, runs=RUNS,
+                  samples=(pred.maneuver, pred.tau), seed=11)
+    assert mc.timeouts == 0 and mc.unfinished == 0
+    cross = compare(pred, mc, "cross", floor=0.1 * float(pred.std(CROSS).max()))
+    heading = compare(pred, mc, "heading", floor=0.1 * float(pred.std(HEADING).max()))
+    assert cross.worst_std_ratio < 0.28 + 3 * 0.016
+    assert cross.worst_mean_gap < 0.15 + 3 * 0.022
+    assert heading.worst_mean_gap < 0.10 + 3 * 0.022
