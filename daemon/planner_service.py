@@ -6,21 +6,16 @@ the worker computing the old plan is terminated and a fresh worker takes the new
 A plan is published twice: as a PlanMessage (plan string and JSON, predicted mean path and
 cross-track sd, Phit, cost) for telemetry and the log, then as PlanReady with its
 controllers for the control loop. A planner error or a worker that dies is a PlanFailure.
-
-Until ``algorithms.planner`` lands, :func:`fallback_plan` stands in for it: the direct
-waypoint plan to the goal and the plans through one or two corners of the obstacles
-(grown by a margin), each scored by the error prediction of Algorithm 5 with an
-approximate Phit (below), the cheapest T / (1 - Phit) (3.148) chosen.
+The planner is ``algorithms.planner`` (Algorithm 8); a new worker loads its compiled
+kernels (``planner.warm_up``) before it takes a job.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import itertools
 import json
 import logging
-import math
 import multiprocessing
 import time
 from dataclasses import dataclass, replace
@@ -28,11 +23,11 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 import numpy as np
-from scipy.stats import norm
-from shapely.geometry import LineString, Point, Polygon
+from shapely.geometry import Polygon
 
-from algorithms.error_stats import CROSS, ErrorPrediction, plan_controllers, predict
-from algorithms.maneuvers import Plan, PlanError, PlanItem, build_plan
+from algorithms import planner
+from algorithms.error_stats import CROSS, plan_controllers
+from algorithms.maneuvers import Plan
 from algorithms.model import ModelError, VesselModel
 from algorithms.plan_io import format_plan, plan_to_json
 from algorithms.scenario import Scenario
@@ -51,8 +46,6 @@ from daemon.tuning import planning_base, tuned_vessel
 
 log = logging.getLogger(__name__)
 
-CORNER_MARGIN_M = 0.6
-"""How far the fallback's detour waypoints sit outside an obstacle's corners."""
 PATH_POINTS = 60
 
 
@@ -82,103 +75,24 @@ class PlanOutcome:
     error: str = ""
 
 
-# --- the fallback planner ------------------------------------------------------------------
-
-
-def approximate_p_hit(pred: ErrorPrediction, obstacles: tuple[Polygon, ...]) -> float:
-    """The largest probability over the prediction's samples of being inside an obstacle.
-
-    At each sample the position error is Gaussian (3.66); the probability of crossing into
-    the nearest obstacle is Phi(-d / sigma_n) with d the distance of the mean to it and
-    sigma_n the sd along the direction to it. The maximum over samples is a lower bound of
-    the thesis's Phit (Algorithms 6-7 account for every gate; the fallback does not).
-    """
-    if not obstacles:
-        return 0.0
-    cov = pred.global_cov[:, 3:5, 3:5]
-    worst = 0.0
-    for mean, sigma in zip(pred.mean_pose[:, :2], cov, strict=True):
-        p = Point(mean)
-        for poly in obstacles:
-            if poly.contains(p):
-                return 1.0
-            nearest = np.array(poly.exterior.interpolate(poly.exterior.project(p)).coords[0])
-            d_vec = nearest - mean
-            d = float(np.hypot(*d_vec))
-            n = d_vec / max(d, 1e-12)
-            sd = math.sqrt(max(float(n @ sigma @ n), 1e-12))
-            worst = max(worst, float(norm.sf(d / sd)))
-    return worst
-
-
-def _detours(obstacles: tuple[Polygon, ...]) -> list[tuple[float, float]]:
-    corners = []
-    for poly in obstacles:
-        grown = poly.buffer(CORNER_MARGIN_M, join_style="mitre")
-        corners += [(float(x), float(y)) for x, y in grown.exterior.coords[:-1]]
-    return corners
-
-
-def fallback_plan(scenario: Scenario, start: np.ndarray) -> tuple[Plan, ErrorPrediction, float,
-                                                                      float, int]:
-    """The cheapest of the direct and one- or two-corner waypoint plans (see module doc)."""
-    trims = scenario.trims()
-    corners = _detours(scenario.obstacles)
-    candidates = [[PlanItem("w")]]
-    candidates += [[PlanItem("w", waypoint=c), PlanItem("w")] for c in corners]
-    candidates += [[PlanItem("w", waypoint=a), PlanItem("w", waypoint=b), PlanItem("w")]
-                   for a, b in itertools.permutations(corners, 2)]
-    best = None
-    tried = 0
-    for items in candidates:
-        try:
-            plan = build_plan(items, start, trims, trim_duration=scenario.trim_duration,
-                              goal=scenario.goal, start_letter="e")
-        except PlanError:
-            continue
-        _, pose, _ = plan.reference(np.linspace(0.0, plan.duration, PATH_POINTS))
-        path = LineString(pose[:, :2])
-        if any(path.intersects(poly) for poly in scenario.obstacles):
-            continue
-        if best is not None and plan.duration >= best[3]:
-            continue  # cost >= duration: cannot beat the best
-        tried += 1
-        pred = predict(plan, scenario.vessel, dt=1.0)
-        p_hit = approximate_p_hit(pred, scenario.obstacles)
-        cost = plan.duration / max(1.0 - p_hit, 1e-9)
-        if best is None or cost < best[3]:
-            best = (plan, pred, p_hit, cost)
-    if best is None:
-        raise PlanError("no direct or one- or two-corner waypoint path avoids the obstacles")
-    return (*best, tried)
-
-
 # --- the worker ----------------------------------------------------------------------------
 
 
 def compute_plan(job: PlanJob) -> PlanOutcome:
     """Solve one job (runs in the worker process)."""
     try:
-        try:
-            from algorithms import planner  # type: ignore[attr-defined]
-        except ImportError:
-            planner = None
-        if planner is not None:
-            problem = planner.PlanningProblem.from_scenario(job.scenario, start=job.start,
-                                                            start_letter="e", cw=job.cw)
-            result = planner.plan(problem)
-            plan, pred, p_hit, cost = result.plan, result.prediction, result.p_hit, result.cost
-            iterations, name = int(result.iterations), "algorithms.planner"
-        else:
-            plan, pred, p_hit, cost, iterations = fallback_plan(job.scenario, job.start)
-            name = "fallback (algorithms.planner absent)"
+        problem = planner.PlanningProblem.from_scenario(job.scenario, start=job.start,
+                                                        start_letter="e", cw=job.cw)
+        result = planner.plan(problem)
+        plan, pred = result.plan, result.prediction
         controllers = plan_controllers(job.scenario.vessel, plan)
     except (ValueError, ArithmeticError) as exc:  # NoPlanError, PlanError, ControlError
         reason = getattr(exc, "reason", None) or str(exc)
         return PlanOutcome(job.request_id, error=f"{type(exc).__name__}: {reason}")
     step = max(1, len(pred.t) // PATH_POINTS)
     return PlanOutcome(
-        job.request_id, plan, controllers, float(p_hit), float(cost), iterations, name,
+        job.request_id, plan, controllers, float(result.p_hit), float(result.cost),
+        int(result.iterations), "algorithms.planner",
         tuple((float(x), float(y)) for x, y in pred.mean_pose[::step, :2]),
         tuple(float(s) for s in pred.std(CROSS)[::step]),
     )
@@ -187,6 +101,7 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
 def _serve(conn: Connection) -> None:
     """The worker's loop: a job in, an outcome out, until the daemon closes the pipe."""
     with contextlib.suppress(EOFError, KeyboardInterrupt):
+        planner.warm_up()
         while True:
             conn.send(compute_plan(conn.recv()))
 
