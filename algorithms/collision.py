@@ -32,11 +32,11 @@ from algorithms.error_stats import (
     LegPrediction,
     ManeuverDynamics,
     covariance_propagator,
-    leg_end,
     maneuver_dynamics,
     plan_controllers,
+    termination_index,
 )
-from algorithms.gate_kernel import STOPPED, gated_leg
+from algorithms.gate_kernel import NONFINITE, STOPPED, gated_leg
 from algorithms.maneuvers import Maneuver, Plan
 from algorithms.model import VesselModel
 from algorithms.obstacles import Footprint, ObstacleMap
@@ -169,16 +169,6 @@ def forward_sample_time(model: VesselModel, U: float) -> float:
     return optimal_sample_time(dyn.A0, dyn.W)
 
 
-def leg_samples(start: float, duration: float, dt_obs: float, step: float
-                ) -> tuple[np.ndarray, np.ndarray]:
-    """Sample times every ``step`` from the start of a leg that starts at plan time
-    ``start``, and each sample's gate window: the index j of the plan-time window
-    [j dt_obs, (j + 1) dt_obs) it falls in. Each window gets one gate in each leg it
-    spans; every step is ``step`` long but the leg's last."""
-    taus = np.arange(0.0, duration - 1e-9, step)
-    return taus, np.floor((start + taus) / dt_obs + 1e-9).astype(np.int64)
-
-
 def leg_with_gates(
     m: Maneuver,
     dyn: ManeuverDynamics,
@@ -202,11 +192,12 @@ def leg_with_gates(
     The error is predicted as ``predict_leg`` does with ``linearize="mean-path"`` (the mean
     relinearised where it is large, the covariance through the trim's cached propagators),
     sampled every ``max_step`` from the leg's start, by the compiled loop of
-    ``gate_kernel.gated_leg``; then the termination criterion. Each gate window of
-    ``leg_samples`` gets one gate. The spacing (3.142) is derived for a wall alongside the
-    path, where any time in a window is as good as another; passing an obstacle's corner,
-    or right after a transition has widened the distribution, the risk peaks for a second
-    or two, and a grid of fixed phase samples it wherever it happens to fall:
+    ``gate_kernel.gated_leg``, then the termination criterion. Each gate window of
+    ``gate_kernel.leg_samples`` gets one gate. The spacing (3.142) is derived for a wall
+    alongside the path, where any time in a window is as good as another; passing an
+    obstacle's corner, or right after a transition has widened the distribution, the risk
+    peaks for a second or two, and a grid of fixed phase samples it wherever it happens to
+    fall:
     predicted/measured 0.55 on the plan ec5b5b5b5a5b5aw(7,0) of islands_narrow_gap, whose
     stern swings past the lower island's corner between two grid times, 0.64 on
     wall_backout's first robust plan, whose heading spread jumps at a turn's end. So at
@@ -220,21 +211,19 @@ def leg_with_gates(
     a nearer one's, and the distribution is cut at each in turn, as Algorithm 7 does
     obstacle by obstacle; log P(no hit) accumulates log prod (1 - P_hit,j,k) of (3.144).
     """
-    taus, window = leg_samples(start_time, m.duration, dt_obs, max_step)
-    mean = mean - np.concatenate([m.nu_r - prev_nu, np.zeros(3)])  # (3.75)
-    span = np.diff(np.append(taus, m.duration))
-    edges = obstacles.edges
+    index = termination_index(m.letter, m.nu_r)
+    taus = np.arange(0.0, m.duration - 1e-9, max_step)
     out_mean = np.empty((len(taus), 6))
     out_cov = np.empty((len(taus), 6, 6))
+    edges = obstacles.edges
     status, log_clear, mean, cov = gated_leg(
-        mean, np.ascontiguousarray(cov), m.nu_r, m.start, m.reference(taus), f_global, taus,
-        window, span, max_step, dyn.A0, dyn.d, dyn.W, *_step_propagators(dyn, max_step),
-        0.5 * footprint.length, 0.5 * footprint.width, edges.edges, edges.starts, stop_below,
-        out_mean, out_cov)
+        mean, np.ascontiguousarray(cov), prev_nu, m.nu_r, m.start, m.duration, start_time,
+        dt_obs, max_step, -1 if index is None else index, f_global, dyn.A0, dyn.d, dyn.W,
+        *_step_propagators(dyn, max_step), 0.5 * footprint.length, 0.5 * footprint.width,
+        edges.edges, edges.starts, stop_below, out_mean, out_cov)
     if status == STOPPED:
         return None
-    mean, cov = leg_end(dyn, m, mean, cov, f_global, "mean-path")
-    if not (np.isfinite(log_clear) and np.all(np.isfinite(mean)) and np.all(np.isfinite(cov))):
+    if status == NONFINITE:
         raise ValueError(f"the predicted error on maneuver '{m.letter}' is not finite: the "
                          "plan leaves the model's domain")
     return LegPrediction(taus, out_mean, out_cov, mean, cov), log_clear

@@ -124,7 +124,8 @@ def flow_cov(S: np.ndarray, A: np.ndarray, W: np.ndarray, h: float, noise: bool
 
 
 @njit(cache=True)
-def _reference(start: np.ndarray, nu_r: np.ndarray, tau: float) -> tuple[float, float, float]:
+def reference_pose(start: np.ndarray, nu_r: np.ndarray, tau: float
+                   ) -> tuple[float, float, float]:
     """Reference pose at maneuver time tau (3.20, 3.21)."""
     u, v, r = nu_r[0], nu_r[1], nu_r[2]
     rt = r * tau
@@ -145,7 +146,7 @@ def _criterion(mean: np.ndarray, start: np.ndarray, nu_r: np.ndarray, t: float,
     t with mean error ``mean``, and the criterion's value, >= 0 once it has fired: the
     along-track position (``along_track``) or the heading past the end heading in the turn's
     direction (``execution.finished``)."""
-    rx, ry, rpsi = _reference(start, nu_r, t)
+    rx, ry, rpsi = reference_pose(start, nu_r, t)
     c, s = math.cos(rpsi), math.sin(rpsi)
     dX = rx + c * mean[ALONG] - s * mean[CROSS] - end[0]
     dY = ry + s * mean[ALONG] + c * mean[CROSS] - end[1]
@@ -181,7 +182,7 @@ def switch(mean: np.ndarray, cov: np.ndarray, nu_r: np.ndarray, start: np.ndarra
     end pose.
     """
     index = ALONG if along_track else HEADING
-    end = _reference(start, nu_r, duration)
+    end = reference_pose(start, nu_r, duration)
     rel = np.zeros(3)
     start_mean = mean.copy()
     t = duration

@@ -215,16 +215,22 @@ def termination_map(letter: str, nu_r: np.ndarray) -> np.ndarray | None:
     criterion. On straight legs this is exactly the thesis's zeroing; on turns it keeps the
     heading and cross-track error that the early or late switch creates.
     """
-    u, v, r = nu_r
-    if letter in ALONG_TRACK_END and abs(u) > 1e-9:
-        index, rate = ALONG, u
-    elif letter in HEADING_END and abs(r) > 1e-9:
-        index, rate = HEADING, r
-    else:
+    index = termination_index(letter, nu_r)
+    if index is None:
         return None
     T = np.eye(6)
-    T[3:, index] -= np.array([u, v, r]) / rate
+    T[3:, index] -= nu_r / (nu_r[0] if index == ALONG else nu_r[2])
     return T
+
+
+def termination_index(letter: str, nu_r: np.ndarray) -> int | None:
+    """The error a maneuver's termination criterion zeroes (3.6.6): ALONG for a, b, c and
+    w, HEADING for d and f, None for a maneuver that ends on time (or has no such rate)."""
+    if letter in ALONG_TRACK_END and abs(nu_r[0]) > 1e-9:
+        return ALONG
+    if letter in HEADING_END and abs(nu_r[2]) > 1e-9:
+        return HEADING
+    return None
 
 
 RELINEARIZE_HEADING = 0.01
@@ -395,12 +401,13 @@ def leg_end(
     """Mean and covariance after maneuver m's termination criterion (3.6.6): at the
     shifted switch time (``error_flow.switch``), or by the linear map alone for
     ``"reference"``."""
-    T_end = termination_map(m.letter, m.nu_r)
-    if T_end is None:
+    index = termination_index(m.letter, m.nu_r)
+    if index is None:
         return mean, cov
     if linearize != "reference":
         return switch(mean, np.ascontiguousarray(cov), m.nu_r, m.start, m.duration,
-                      m.letter in ALONG_TRACK_END, dyn.A0, dyn.d, dyn.W, f_global)
+                      index == ALONG, dyn.A0, dyn.d, dyn.W, f_global)
+    T_end = termination_map(m.letter, m.nu_r)
     return T_end @ mean, T_end @ cov @ T_end.T
 
 

@@ -19,7 +19,7 @@ import math
 import numpy as np
 from numba import njit
 
-from algorithms.error_flow import flow_cov, flow_mean, remainder
+from algorithms.error_flow import flow_cov, flow_mean, reference_pose, remainder, switch
 from algorithms.hull_geometry import hull_nearest, point_nearest
 
 ALONG, CROSS, HEADING = 3, 4, 5
@@ -35,8 +35,9 @@ RELINEARIZE_SPEED = 0.002
 """Mean heading (rad) and surge/sway (m/s) errors above which the mean is propagated by the
 midpoint rule on the exact error dynamics (``error_stats._step``)."""
 
-OK, STOPPED = 0, 1
-"""``gated_leg`` status: leg complete; log P(no hit) fell below the floor."""
+OK, STOPPED, NONFINITE = 0, 1, 2
+"""``gated_leg`` status: leg complete; log P(no hit) fell below the floor; the prediction
+is not finite (the plan leaves the model's domain)."""
 
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
 
@@ -261,30 +262,46 @@ def hull_gates(ref: np.ndarray, mean: np.ndarray, cov: np.ndarray, hx: float, hy
 
 
 @njit(cache=True)
-def gated_leg(
-    mean0: np.ndarray, cov0: np.ndarray, nu_r: np.ndarray, start: np.ndarray,
-    ref_poses: np.ndarray, f_global: np.ndarray, taus: np.ndarray, window: np.ndarray,
-    span: np.ndarray, full: float, A0: np.ndarray, d_trim: np.ndarray, W: np.ndarray,
-    M: np.ndarray, Phi: np.ndarray, Qd: np.ndarray, I_half: np.ndarray,
-    G_half: np.ndarray, I_full: np.ndarray, G_full: np.ndarray,
-    hx: float, hy: float, edges: np.ndarray, starts: np.ndarray, stop_below: float,
-    out_mean: np.ndarray, out_cov: np.ndarray,
-) -> tuple[int, float, np.ndarray, np.ndarray]:
-    """One leg's samples, propagation and gates (``collision.leg_with_gates``).
+def leg_samples(start_time: float, duration: float, dt_obs: float, step: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Sample times every ``step`` from the start of a leg that starts at plan time
+    ``start_time``, and each sample's gate window: the index j of the plan-time window
+    [j dt_obs, (j + 1) dt_obs) it falls in. Each window gets one gate in each leg it
+    spans; every step is ``step`` long but the leg's last."""
+    taus = np.arange(0.0, duration - 1e-9, step)
+    window = np.floor((start_time + taus) / dt_obs + 1e-9).astype(np.int64)
+    return taus, window
 
-    Sample j at leg time taus[j] (reference pose ref_poses[j], gate window window[j]) is
-    followed by a step of span[j] <= full. A whole step goes through the trim's
-    propagators over ``full``: M (13x13 linear mean with the rotating force, 3.74), Phi
-    and Qd of the covariance (3.62), and the integrators (e^{A0 h}, int e^{A0 s} ds) of
-    half and whole steps for the midpoint rule; the leg's last, shorter step through
-    ``error_flow``'s Runge-Kutta flows of the same dynamics. Each window is gated once, at
-    the first sample where the nominal risk falls (just past its peak) or at its last
-    sample. Writes the samples' mean and covariance (before any gate) into out_mean and
-    out_cov and returns (status, log P(no hit), mean, cov) at the leg's end, before its
-    termination criterion.
+
+@njit(cache=True)
+def gated_leg(
+    mean_in: np.ndarray, cov_in: np.ndarray, prev_nu: np.ndarray, nu_r: np.ndarray,
+    start: np.ndarray, duration: float, start_time: float, dt_obs: float, full: float,
+    termination: int, f_global: np.ndarray, A0: np.ndarray, d_trim: np.ndarray,
+    W: np.ndarray, M: np.ndarray, Phi: np.ndarray, Qd: np.ndarray, I_half: np.ndarray,
+    G_half: np.ndarray, I_full: np.ndarray, G_full: np.ndarray, hx: float, hy: float,
+    edges: np.ndarray, starts: np.ndarray, stop_below: float, out_mean: np.ndarray,
+    out_cov: np.ndarray,
+) -> tuple[int, float, np.ndarray, np.ndarray]:
+    """One leg of Algorithm 7 (``collision.leg_with_gates``), from the previous leg's end.
+
+    The mean jumps by the change of reference velocity from prev_nu (3.75). Samples every
+    ``full`` seconds from the leg's start (``leg_samples``), each followed by a step to the
+    next. A whole step goes through the trim's propagators over ``full``: M (13x13 linear
+    mean with the rotating force, 3.74), Phi and Qd of the covariance (3.62), and the
+    integrators (e^{A0 h}, int e^{A0 s} ds) of half and whole steps for the midpoint rule;
+    the leg's last, shorter step through ``error_flow``'s Runge-Kutta flows of the same
+    dynamics. Each gate window is gated once, at the first sample where the nominal risk
+    falls (just past its peak) or at its last sample. The termination criterion
+    (``termination``: ALONG, HEADING or -1 for none) closes the leg (``error_flow.switch``).
+    Writes the samples' mean and covariance (before any gate) into out_mean and out_cov
+    and returns (status, log P(no hit), mean, cov) at the leg's end.
     """
-    mean = mean0.copy()
-    cov = cov0.copy()
+    taus, window = leg_samples(start_time, duration, dt_obs, full)
+    mean = mean_in.copy()
+    for i in range(3):
+        mean[i] -= nu_r[i] - prev_nu[i]
+    cov = cov_in.copy()
     S = taus.shape[0]
     k = starts.shape[0] - 1
     log_clear = 0.0
@@ -295,32 +312,33 @@ def gated_leg(
     z = np.zeros(13)
     z[6] = 1.0
     fx, fy = f_global[0], f_global[1]
+    pose = np.empty(3)
     for j in range(S):
         out_mean[j] = mean
         out_cov[j] = cov
+        tau = taus[j]
         w = window[j]
         if k > 0 and gated != w:
             if j == 0 or window[j - 1] != w:
                 last_risk = -1.0
             last = j + 1 == S or window[j + 1] != w
             gate_now = last
+            pose[0], pose[1], pose[2] = reference_pose(start, nu_r, tau)
             if not last:
-                risk = nominal_risk(ref_poses[j], mean, cov, hx, hy, edges, starts)
+                risk = nominal_risk(pose, mean, cov, hx, hy, edges, starts)
                 if risk < last_risk:
                     gate_now = True
                 else:
                     last_risk = risk
             if gate_now:
                 gated = w
-                n = hull_gates(ref_poses[j], mean, cov, hx, hy, edges, starts, h_rows,
-                               limits)
+                n = hull_gates(pose, mean, cov, hx, hy, edges, starts, h_rows, limits)
                 for r in range(n):
                     p = gate_update(mean, cov, h_rows[r], limits[r])
                     log_clear += math.log(max(p, 1e-300))
                 if log_clear < stop_below:
                     return STOPPED, log_clear, mean, cov
-        tau = taus[j]
-        h = span[j]
+        h = (taus[j + 1] if j + 1 < S else duration) - tau
         large = abs(mean[HEADING]) > RELINEARIZE_HEADING or max(
             abs(mean[0]), abs(mean[1])) > RELINEARIZE_SPEED
         if abs(h - full) > 1e-12:
@@ -344,6 +362,12 @@ def gated_leg(
             z[8] = -s * fx + c * fy
             mean = (M @ z)[:6]
         cov = _sandwich(Phi, cov) + Qd
+    if termination >= 0:
+        mean, cov = switch(mean, cov, nu_r, start, duration, termination == ALONG, A0, d_trim,
+                           W, f_global)
+    if not (math.isfinite(log_clear) and np.all(np.isfinite(mean))
+            and np.all(np.isfinite(cov))):
+        return NONFINITE, log_clear, mean, cov
     return OK, log_clear, mean, cov
 
 

@@ -12,7 +12,6 @@ from shapely.geometry import Polygon
 from algorithms.collision import (
     CollisionError,
     absorption_rate,
-    leg_samples,
     leg_with_gates,
     optimal_sample_time,
     survival_probability,
@@ -26,7 +25,7 @@ from algorithms.error_stats import (
     maneuver_dynamics,
     predict_leg,
 )
-from algorithms.gate_kernel import gate_update, gated_leg, hull_gates
+from algorithms.gate_kernel import gate_update, gated_leg, hull_gates, leg_samples
 from algorithms.maneuvers import Maneuver, trim_library
 from algorithms.model import load_vessel
 from algorithms.obstacles import Footprint, ObstacleMap
@@ -111,16 +110,16 @@ def test_samples_run_from_the_leg_start_and_fall_in_plan_time_windows():
 def _frozen_leg(obstacles: ObstacleMap, dt_obs: float, cov: np.ndarray):
     """gated_leg along +X at 0.15 m/s for 20 s with propagators that hold the error
     distribution fixed: what changes it is a gate. Returns (status, log_clear, sample
-    covariances)."""
-    leg = Maneuver("b", np.array([0.15, 0.0, 0.0]), np.zeros(3), 20.0, np.zeros(3))
-    taus, window = leg_samples(0.0, 20.0, dt_obs, 0.5)
+    times, sample covariances)."""
+    nu = np.array([0.15, 0.0, 0.0])
+    taus = np.arange(0.0, 20.0, 0.5)
     out_mean, out_cov = np.empty((len(taus), 6)), np.empty((len(taus), 6, 6))
     eye, zero = np.eye(6), np.zeros((6, 6))
     e = obstacles.edges
     status, log_clear, _, _ = gated_leg(
-        np.zeros(6), cov, leg.nu_r, leg.start, leg.reference(taus), np.zeros(2), taus, window,
-        np.full(len(taus), 0.5), 0.5, zero, np.zeros(6), zero, np.eye(13), eye, zero, eye,
-        zero, eye, zero, 0.625, 0.125, e.edges, e.starts, -np.inf, out_mean, out_cov)
+        np.zeros(6), cov, nu, nu, np.zeros(3), 20.0, 0.0, dt_obs, 0.5, -1, np.zeros(2), zero,
+        np.zeros(6), zero, np.eye(13), eye, zero, eye, zero, eye, zero, 0.625, 0.125, e.edges,
+        e.starts, -np.inf, out_mean, out_cov)
     return status, log_clear, taus, out_cov
 
 
