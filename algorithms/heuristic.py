@@ -46,6 +46,176 @@ def corner_waypoints(
     return pts[dist.min(axis=1) >= clearance]
 
 
+CLEAR, TOUCHING, UNSURE = 0, 1, 2
+"""What ``ConvexPieces`` finds of a segment: apart from the geometry, touching it, or unsure."""
+
+
+class ConvexPieces:
+    """Which segments from many points to a few fixed targets touch a polygonal geometry, in
+    numpy, shapely deciding only what the arithmetic leaves unsure: the answers of
+    ``shapely.intersects(segment, geometry)``.
+
+    The geometry is cut into convex pieces K with its own vertices (``_convex_pieces``); a
+    part it cannot cut is one piece, its convex hull, which can only show a segment clear.
+    A segment touches the geometry when it touches a piece. Seen from a target t outside K, the
+    wedge from t spanned by K ends at K's two tangent vertices; the segment from p to t
+    touches K exactly when p is in the wedge and beyond the chord joining them, or in K
+    (then on K's side of every edge facing t). Each signed distance decides with a margin
+    of 1e-9 of the coordinates' size, far above its rounding; a value within the margin
+    leaves the segment unsure, and so does a target within the margin of an edge's line.
+    """
+
+    def __init__(self, geometry: shapely.Geometry) -> None:
+        self.geometry = geometry
+        self.pieces: list[np.ndarray] = []
+        convex: list[bool] = []
+        for part in shapely.get_parts(shapely.remove_repeated_points(geometry)):
+            if part.is_empty:
+                continue
+            cut = _convex_pieces(part)
+            self.pieces += [_ccw_ring(part.convex_hull)] if cut is None else cut
+            convex += [False] if cut is None else [True] * len(cut)
+        self.convex = np.array(convex, dtype=bool)
+        self.margin = 1e-9 * max([1.0] + [float(np.abs(r).max()) for r in self.pieces])
+
+    def shadows(self, targets: np.ndarray) -> np.ndarray:
+        """The signed-distance lines (l, m, k, 3) = (a, b, c), value a x + b y + c, that
+        ``segments`` tests for each of m targets and k pieces, positive toward K: the
+        wedge's two sides, the chord, then the edges facing t (padding: c = inf); a target
+        near a piece's edge lines gets lines that always leave it unsure, one inside it
+        lines that always touch."""
+        return _shadows(self.pieces, targets, self.margin)
+
+    def segments(self, points: np.ndarray, lines: np.ndarray) -> np.ndarray:
+        """CLEAR, TOUCHING or UNSURE (n, m) for the segment from each point (n, 2) to each
+        target whose ``shadows`` are lines."""
+        value = (points @ lines[..., :2].reshape(-1, 2).T + lines[..., 2].ravel()
+                 ).reshape(len(points), *lines.shape[:-1])
+        wedge = np.minimum(value[:, 0], value[:, 1])
+        chord, inside = value[:, 2], value[:, 3:].min(axis=1)  # (n, m, k)
+        m = self.margin
+        touching = ((wedge > m) & ((chord > m) | (inside > m)) & self.convex).any(axis=-1)
+        clear = ((wedge < -m) | ((chord < -m) & (inside < -m))).all(axis=-1)
+        return np.where(touching, TOUCHING, np.where(clear, CLEAR, UNSURE))
+
+
+def _shadows(pieces: list[np.ndarray], targets: np.ndarray, margin: float) -> np.ndarray:
+    """``ConvexPieces.shadows`` (l, m, k, 3) of the pieces (ccw rings) for the targets."""
+    count = np.array([len(r) for r in pieces], dtype=int)
+    size = int(count.max(initial=3))
+    edge_no = np.arange(size)
+    real = edge_no < count[:, None]  # (k, e): rings padded by repeating their last vertex
+    ring = np.array([np.concatenate([r, np.repeat(r[-1:], size - len(r), axis=0)])
+                     for r in pieces]).reshape(-1, size, 2)
+    nxt = np.where(real, (edge_no + 1) % count[:, None], edge_no)
+    prev = np.where(real, (edge_no - 1) % count[:, None], edge_no)
+    k_no = np.arange(len(pieces))[:, None]
+    edge = ring[k_no, nxt] - ring
+    length = np.hypot(edge[..., 0], edge[..., 1])
+    normal = np.stack([edge[..., 1], -edge[..., 0]], axis=-1) / np.where(
+        real, length, 1.0)[..., None]  # outward unit normals, zero on padding
+    offset = (normal * ring).sum(axis=-1)
+    out_of = np.einsum("md,ked->mke", targets, normal) - offset  # > 0: faces the target
+    facing = (out_of > 0) & real
+    starts = facing & ~facing[:, k_no, prev]
+    faces = facing.sum(axis=-1)  # (m, k)
+    first = starts.argmax(axis=-1)
+    last = (facing & ~facing[:, k_no, nxt]).argmax(axis=-1)
+    ends = ring[k_no[:, 0], first], ring[k_no[:, 0], nxt[k_no[:, 0], last]]  # tangent vertices
+    t = np.broadcast_to(targets[:, None], ends[0].shape)
+    wedge0, ok0 = _lines(t, ends[0], ends[1], margin)
+    wedge1, ok1 = _lines(t, ends[1], ends[0], margin)
+    chord, ok2 = _lines(ends[0], ends[1], t, margin)
+    ok = (ok0 & ok1 & ok2 & (starts.sum(axis=-1) == 1) & (faces < count)
+          & ~np.any((np.abs(out_of) <= margin) & real, axis=-1))  # else unsure
+    inside = np.all((out_of < -margin) | ~real, axis=-1)  # always touching
+    chain_len = max(1, int(faces[ok].max(initial=0)))
+    lines = np.zeros((3 + chain_len, *ok.shape, 3))
+    lines[0], lines[1], lines[2] = wedge0, wedge1, -chord  # the chord: + away from t
+    step = np.arange(chain_len)[:, None, None]
+    chain = (first + step) % count  # (c, m, k)
+    on = step < faces
+    k_all = np.broadcast_to(k_no[:, 0], chain.shape)
+    lines[3:, ..., 0] = np.where(on, -normal[k_all, chain, 0], 0.0)
+    lines[3:, ..., 1] = np.where(on, -normal[k_all, chain, 1], 0.0)
+    lines[3:, ..., 2] = np.where(on, offset[k_all, chain], np.inf)
+    lines[:4, ~ok] = 0.0
+    lines[4:, ~ok] = 0.0, 0.0, np.inf
+    lines[:, inside] = 0.0, 0.0, np.inf
+    return lines
+
+
+def _lines(p: np.ndarray, q: np.ndarray, towards: np.ndarray, margin: float
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """The unit lines (n, 3) = (a, b, c) through points p and q (n, 2), positive on the side
+    of ``towards``, and whether ``towards`` is clearly off each."""
+    a, b = q[..., 1] - p[..., 1], p[..., 0] - q[..., 0]
+    norm = np.hypot(a, b)
+    norm[norm == 0.0] = np.inf
+    a, b = a / norm, b / norm
+    c = -(a * p[..., 0] + b * p[..., 1])
+    side = a * towards[..., 0] + b * towards[..., 1] + c
+    return np.stack([a, b, c], axis=-1) * np.where(side > 0, 1.0, -1.0)[..., None], (
+        np.abs(side) > margin)
+
+
+def _ccw_ring(polygon: Polygon) -> np.ndarray:
+    """The exterior vertices (n, 2) of a polygon, counter-clockwise, not closed."""
+    return np.asarray(shapely.geometry.polygon.orient(polygon, 1.0).exterior.coords)[:-1]
+
+
+def _turns(ring: np.ndarray) -> np.ndarray:
+    """The cross product of the edges into and out of each vertex of a ring (>= 0 convex)."""
+    e1, e2 = ring - np.roll(ring, 1, axis=0), np.roll(ring, -1, axis=0) - ring
+    return e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+
+
+def _convex_pieces(part: Polygon) -> list[np.ndarray] | None:
+    """A polygon without holes as convex polygons (ccw rings) with its own vertices: itself
+    when convex, else the Delaunay triangles of its vertices that lie inside it, merged
+    across their shared edges wherever the merge stays convex (Hertel and Mehlhorn); None
+    unless those triangles tile it exactly (each of its edges a triangle edge, every other
+    triangle edge shared by two)."""
+    ring = _ccw_ring(part)
+    if part.interiors:
+        return None
+    if np.all(_turns(ring) >= 0):
+        return [ring]
+    tris = shapely.get_coordinates(shapely.delaunay_triangles(part)).reshape(-1, 4, 2)[:, :3]
+    tris = tris[shapely.contains_xy(part, *tris.mean(axis=1).T)]
+    e1, e2 = tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]
+    area = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    index = {v: i for i, v in enumerate(map(tuple, ring.tolist()))}
+    try:
+        pieces = [[index[v] for v in map(tuple, t)] for t in tris.tolist()]
+    except KeyError:
+        return None  # a triangle corner that is not a vertex
+    if np.any(area == 0):
+        return None
+    pieces = [p if a > 0 else p[::-1] for p, a in zip(pieces, area.tolist(), strict=True)]
+    owner = {(p[i - 1], p[i]): k for k, p in enumerate(pieces) for i in range(3)}
+    boundary = {(i, (i + 1) % len(ring)) for i in range(len(ring))}
+    if not (boundary <= owner.keys()
+            and all(e[::-1] in owner for e in owner.keys() - boundary)):
+        return None
+    xy = ring.tolist()
+
+    def convex_at(prev: int, v: int, nxt: int) -> bool:
+        (x0, y0), (x1, y1), (x2, y2) = xy[prev], xy[v], xy[nxt]
+        return (x1 - x0) * (y2 - y1) - (y1 - y0) * (x2 - x1) >= 0
+
+    for a, b in [e for e in owner if e not in boundary and e[0] < e[1]]:
+        ka, kb = owner[a, b], owner[b, a]
+        pa, pb = pieces[ka], pieces[kb]
+        ia, ib = pa.index(b), pb.index(a)
+        side_a, side_b = pa[ia:] + pa[:ia], pb[ib:] + pb[:ib]  # b .. a and a .. b
+        if convex_at(side_a[-2], a, side_b[1]) and convex_at(side_b[-2], b, side_a[1]):
+            merged = side_a + side_b[1:-1]
+            pieces[ka], pieces[kb] = merged, []
+            owner.update({(merged[i - 1], merged[i]): ka for i in range(len(merged))})
+    return [ring[p] for p in pieces if p]
+
+
 @dataclass(frozen=True)
 class Heuristic:
     """Cost-to-go lower bound h of (3.149) over a visibility graph precomputed once."""
@@ -66,6 +236,10 @@ class Heuristic:
         geom = shapely.union_all(grown).buffer(-1e-7) if grown else Polygon()
         shapely.prepare(geom)
         return geom
+
+    @cached_property
+    def _pieces(self) -> ConvexPieces:
+        return ConvexPieces(self.expanded)
 
     @cached_property
     def nodes(self) -> np.ndarray:
@@ -107,38 +281,35 @@ class Heuristic:
     def __call__(self, points: np.ndarray) -> np.ndarray:
         """h at plan ends (n, 2): min over visible nodes of c_n + C_n, less the tolerance.
 
-        Nodes are tried in increasing c_n + C_n, a few at a time, so the visibility test
-        (the expensive part) stops at each point's first visible node, which is its min.
+        Only the nodes with a finite C_n can give the min: the first one visible in
+        increasing c_n + C_n. ``ConvexPieces`` sorts every segment from a point to one of
+        them into clear, blocked and unsure, and shapely is asked only about the unsure
+        segments before a point's first clear one in that order.
         """
         points = np.atleast_2d(np.asarray(points, dtype=float))
-        P, C = self.nodes, self.cost_to_goal
-        c = np.linalg.norm(points[:, None] - P[None], axis=-1) / self.U * self._discounted
+        reach = self._reaching
+        P, C = self.nodes[reach], self.cost_to_goal[reach]
+        c = np.linalg.norm(points[:, None] - P[None], axis=-1) / self.U * self._discounted[reach]
         bound = c + C[None, :]
         order = np.argsort(bound, axis=1)
-        total = np.full(len(points), np.inf)
-        open_ = np.arange(len(points))
-        for lo in range(0, len(P), VISIBILITY_BATCH):
-            cols = order[open_, lo:lo + VISIBILITY_BATCH]
-            finite = np.isfinite(bound[open_[:, None], cols])
-            vis = self.visible_pairs(points[open_], P[cols]) & finite
-            found = vis.any(axis=1)
-            first = cols[np.arange(len(open_)), vis.argmax(axis=1)]
-            total[open_[found]] = bound[open_[found], first[found]]
-            open_ = open_[~found & finite.all(axis=1)]
-            if open_.size == 0:
+        rows = np.arange(len(points))
+        status = self._pieces.segments(points, self._reaching_shadows)[rows[:, None], order]
+        while True:
+            first = (status != TOUCHING).argmax(axis=1)  # 0 also when all are blocked
+            ask = np.flatnonzero(status[rows, first] == UNSURE)
+            if ask.size == 0:
                 break
+            lines = shapely.linestrings(np.stack([points[ask], P[order[ask, first[ask]]]], 1))
+            status[ask, first[ask]] = np.where(shapely.intersects(lines, self.expanded),
+                                               TOUCHING, CLEAR)
+        total = np.where(status[rows, first] == CLEAR, bound[rows, order[rows, first]], np.inf)
         return np.maximum(total - self.goal_tolerance / self.U, 0.0)
 
-    def visible_pairs(self, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
-        """(n, m) whether the segment from point i to its own targets[i, j] avoids the
-        expanded obstacles."""
-        n, m = targets.shape[:2]
-        if self.expanded.is_empty:
-            return np.ones((n, m), dtype=bool)
-        segs = np.stack(np.broadcast_arrays(points[:, None, :], targets), axis=2)
-        lines = shapely.linestrings(segs.reshape(n * m, 2, 2))
-        return ~shapely.intersects(lines, self.expanded).reshape(n, m)
+    @cached_property
+    def _reaching(self) -> np.ndarray:
+        """The nodes with a finite cost to the goal."""
+        return np.flatnonzero(np.isfinite(self.cost_to_goal))
 
-
-VISIBILITY_BATCH = 3
-"""Nodes per point tested for visibility at a time by ``Heuristic.__call__``."""
+    @cached_property
+    def _reaching_shadows(self) -> np.ndarray:
+        return self._pieces.shadows(self.nodes[self._reaching])
