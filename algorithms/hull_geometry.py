@@ -187,3 +187,31 @@ def hull_nearest(corners: np.ndarray, edges: np.ndarray, starts: np.ndarray,
         else:
             dist_out[i] = math.sqrt(best)
             p_out[i, 0], p_out[i, 1], q_out[i, 0], q_out[i, 1] = bpx, bpy, bqx, bqy
+
+
+@njit(cache=True)
+def hulls_touch(corners: np.ndarray, edges: np.ndarray, starts: np.ndarray,
+                bbox: np.ndarray) -> np.ndarray:
+    """Whether each hull (corners (n, 4, 2)) touches or overlaps any obstacle: the
+    nominal collision check of every candidate maneuver (``ObstacleMap.hulls_hit``).
+    Obstacles whose bounding box misses the hull's are skipped."""
+    n, k = corners.shape[0], len(starts) - 1
+    out = np.zeros(n, dtype=np.bool_)
+    dist = np.empty(1)
+    p = np.empty((1, 2))
+    q = np.empty((1, 2))
+    one = np.zeros(2, dtype=np.int64)
+    for h in range(n):
+        c = corners[h]
+        xmin, xmax = c[:, 0].min(), c[:, 0].max()
+        ymin, ymax = c[:, 1].min(), c[:, 1].max()
+        for i in range(k):
+            if (bbox[i, 0] > xmax or bbox[i, 2] < xmin or bbox[i, 1] > ymax
+                    or bbox[i, 3] < ymin):
+                continue
+            one[1] = starts[i + 1] - starts[i]
+            hull_nearest(c, edges[starts[i]:starts[i + 1]], one, dist, p, q)
+            if dist[0] == 0.0:
+                out[h] = True
+                break
+    return out

@@ -16,7 +16,7 @@ import numpy as np
 import shapely
 from shapely.geometry import Polygon
 
-from algorithms.hull_geometry import ObstacleEdges
+from algorithms.hull_geometry import ObstacleEdges, hulls_touch
 
 HULL_LENGTH = 1.25
 HULL_WIDTH = 0.25
@@ -110,10 +110,11 @@ class ObstacleMap:
         return self.hulls_hit(footprint.corners(poses))
 
     def hulls_hit(self, corners: np.ndarray) -> np.ndarray:
-        """Whether the hull with each set of corners (n, 4, 2) touches any obstacle."""
-        if not self.polygons:
-            return np.zeros(len(corners), dtype=bool)
-        return shapely.intersects(shapely.polygons(corners), self.union)
+        """Whether the hull with each set of corners (n, 4, 2) touches any obstacle (by
+        ``hull_geometry.hulls_touch``: a shapely call per check cost more than the check)."""
+        e = self.edges
+        return hulls_touch(np.ascontiguousarray(corners, dtype=float), e.edges, e.starts,
+                           e.bbox)
 
     def nearest_points(self, geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Distance (n, k) from each geometry to each obstacle, the unit direction (n, k, 2)

@@ -9,7 +9,7 @@ import pytest
 import shapely
 from shapely.geometry import Polygon
 
-from algorithms.hull_geometry import ObstacleEdges, hull_nearest, point_nearest
+from algorithms.hull_geometry import ObstacleEdges, hull_nearest, hulls_touch, point_nearest
 from algorithms.obstacles import Footprint
 
 FOOTPRINT = Footprint(1.25, 0.25)
@@ -177,3 +177,15 @@ def test_points_inside_a_hole_on_an_edge_and_inside():
     dist, q = compiled_point(np.array([6.0, 7.0]), obstacles)   # outside, nearest a vertex
     assert dist[0] == pytest.approx(math.hypot(1.0, 2.0), abs=1e-12)
     assert q[0].tolist() == [5.0, 5.0]
+
+
+def test_the_nominal_hull_check_agrees_with_shapely():
+    # hulls_touch is the planner's nominal collision test of every candidate maneuver
+    rng = np.random.default_rng(8)
+    poses = np.column_stack([rng.uniform(-3.5, 3.5, 2000), rng.uniform(-3.5, 3.5, 2000),
+                             rng.uniform(-math.pi, math.pi, 2000)])
+    corners = FOOTPRINT.corners(poses)
+    e = ObstacleEdges.from_polygons(OBSTACLES)
+    expected = shapely.intersects(shapely.polygons(corners), shapely.union_all(OBSTACLES))
+    assert 200 < expected.sum() < 1800
+    assert np.array_equal(hulls_touch(corners, e.edges, e.starts, e.bbox), expected)
