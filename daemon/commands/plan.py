@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 
 from algorithms.plan_io import format_plan, plan_to_json
-from algorithms.planner import MAX_ITERATIONS, PlanningProblem, plan
+from algorithms.planner import MAX_ITERATIONS, PlanningProblem, plan, warm_up
 from algorithms.scenario import load_scenario
 from daemon.commands._shared import write_json
 from daemon.commands.predict import prediction_json
@@ -33,11 +33,13 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--max-iterations must be at least 1, got {args.max_iterations}")
     scenario = load_scenario(args.scenario)
     problem = PlanningProblem.from_scenario(scenario, max_iterations=args.max_iterations)
+    loaded = warm_up()
     result = plan(problem, time_only=args.time_only)
     print(f"plan {format_plan(result.plan)}: {result.duration:.1f} s, "
           f"predicted Phit {result.p_hit:.2%}, cost {result.cost:.1f} s")
     print(f"{result.iterations} iterations in {result.wall_time_s:.2f} s "
-          f"({1e3 * result.wall_time_s / max(result.iterations, 1):.1f} ms per iteration)")
+          f"({1e3 * result.wall_time_s / max(result.iterations, 1):.1f} ms per iteration; "
+          f"{loaded:.2f} s before it to load the compiled planner)")
     if args.json:
         write_json(args.json, plan_to_json(
             result.plan, scenario=scenario.name, p_hit=result.p_hit, cost=result.cost,
