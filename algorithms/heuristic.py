@@ -77,6 +77,21 @@ class ConvexPieces:
             convex += [False] if cut is None else [True] * len(cut)
         self.convex = np.array(convex, dtype=bool)
         self.margin = 1e-9 * max([1.0] + [float(np.abs(r).max()) for r in self.pieces])
+        # the rings padded to one length by repeating their last vertex, with the next and
+        # previous vertex of each, and each edge's outward unit normal and offset (zero on
+        # the padding)
+        count = np.array([len(r) for r in self.pieces], dtype=int)
+        size = int(count.max(initial=3))
+        edge_no = np.arange(size)
+        self.count, self.real = count, edge_no < count[:, None]  # (k, e)
+        self.ring = np.array([np.concatenate([r, np.repeat(r[-1:], size - len(r), axis=0)])
+                              for r in self.pieces]).reshape(-1, size, 2)
+        self.nxt = np.where(self.real, (edge_no + 1) % np.maximum(count, 1)[:, None], edge_no)
+        self.prev = np.where(self.real, (edge_no - 1) % np.maximum(count, 1)[:, None], edge_no)
+        edge = self.ring[np.arange(len(count))[:, None], self.nxt] - self.ring
+        length = np.where(self.real, np.hypot(edge[..., 0], edge[..., 1]), 1.0)
+        self.normal = np.stack([edge[..., 1], -edge[..., 0]], axis=-1) / length[..., None]
+        self.offset = (self.normal * self.ring).sum(axis=-1)
 
     def shadows(self, targets: np.ndarray) -> np.ndarray:
         """The signed-distance lines (l, m, k, 3) = (a, b, c), value a x + b y + c, that
@@ -84,7 +99,37 @@ class ConvexPieces:
         wedge's two sides, the chord, then the edges facing t (padding: c = inf); a target
         near a piece's edge lines gets lines that always leave it unsure, one inside it
         lines that always touch."""
-        return _shadows(self.pieces, targets, self.margin)
+        count, real, ring, nxt, prev = self.count, self.real, self.ring, self.nxt, self.prev
+        normal, offset, margin = self.normal, self.offset, self.margin
+        k_no = np.arange(len(count))
+        out_of = np.einsum("md,ked->mke", targets, normal) - offset  # > 0: faces the target
+        facing = (out_of > 0) & real
+        starts = facing & ~facing[:, k_no[:, None], prev]
+        faces = facing.sum(axis=-1)  # (m, k)
+        first = starts.argmax(axis=-1)
+        last = (facing & ~facing[:, k_no[:, None], nxt]).argmax(axis=-1)
+        ends = ring[k_no, first], ring[k_no, nxt[k_no, last]]  # the tangent vertices
+        t = np.broadcast_to(targets[:, None], ends[0].shape)
+        wedge0, ok0 = _lines(t, ends[0], ends[1], margin)
+        wedge1, ok1 = _lines(t, ends[1], ends[0], margin)
+        chord, ok2 = _lines(ends[0], ends[1], t, margin)
+        ok = (ok0 & ok1 & ok2 & (starts.sum(axis=-1) == 1) & (faces < count)
+              & ~np.any((np.abs(out_of) <= margin) & real, axis=-1))  # else unsure
+        inside = np.all((out_of < -margin) | ~real, axis=-1)  # always touching
+        chain_len = max(1, int(faces[ok].max(initial=0)))
+        lines = np.zeros((3 + chain_len, *ok.shape, 3))
+        lines[0], lines[1], lines[2] = wedge0, wedge1, -chord  # the chord: + away from t
+        step = np.arange(chain_len)[:, None, None]
+        chain = (first + step) % count  # (c, m, k)
+        on = step < faces
+        k_all = np.broadcast_to(k_no, chain.shape)
+        lines[3:, ..., 0] = np.where(on, -normal[k_all, chain, 0], 0.0)
+        lines[3:, ..., 1] = np.where(on, -normal[k_all, chain, 1], 0.0)
+        lines[3:, ..., 2] = np.where(on, offset[k_all, chain], np.inf)
+        lines[:4, ~ok] = 0.0
+        lines[4:, ~ok] = 0.0, 0.0, np.inf
+        lines[:, inside] = 0.0, 0.0, np.inf
+        return lines
 
     def segments(self, points: np.ndarray, lines: np.ndarray) -> np.ndarray:
         """CLEAR, TOUCHING or UNSURE (n, m) for the segment from each point (n, 2) to each
@@ -97,53 +142,6 @@ class ConvexPieces:
         touching = ((wedge > m) & ((chord > m) | (inside > m)) & self.convex).any(axis=-1)
         clear = ((wedge < -m) | ((chord < -m) & (inside < -m))).all(axis=-1)
         return np.where(touching, TOUCHING, np.where(clear, CLEAR, UNSURE))
-
-
-def _shadows(pieces: list[np.ndarray], targets: np.ndarray, margin: float) -> np.ndarray:
-    """``ConvexPieces.shadows`` (l, m, k, 3) of the pieces (ccw rings) for the targets."""
-    count = np.array([len(r) for r in pieces], dtype=int)
-    size = int(count.max(initial=3))
-    edge_no = np.arange(size)
-    real = edge_no < count[:, None]  # (k, e): rings padded by repeating their last vertex
-    ring = np.array([np.concatenate([r, np.repeat(r[-1:], size - len(r), axis=0)])
-                     for r in pieces]).reshape(-1, size, 2)
-    nxt = np.where(real, (edge_no + 1) % count[:, None], edge_no)
-    prev = np.where(real, (edge_no - 1) % count[:, None], edge_no)
-    k_no = np.arange(len(pieces))[:, None]
-    edge = ring[k_no, nxt] - ring
-    length = np.hypot(edge[..., 0], edge[..., 1])
-    normal = np.stack([edge[..., 1], -edge[..., 0]], axis=-1) / np.where(
-        real, length, 1.0)[..., None]  # outward unit normals, zero on padding
-    offset = (normal * ring).sum(axis=-1)
-    out_of = np.einsum("md,ked->mke", targets, normal) - offset  # > 0: faces the target
-    facing = (out_of > 0) & real
-    starts = facing & ~facing[:, k_no, prev]
-    faces = facing.sum(axis=-1)  # (m, k)
-    first = starts.argmax(axis=-1)
-    last = (facing & ~facing[:, k_no, nxt]).argmax(axis=-1)
-    ends = ring[k_no[:, 0], first], ring[k_no[:, 0], nxt[k_no[:, 0], last]]  # tangent vertices
-    t = np.broadcast_to(targets[:, None], ends[0].shape)
-    wedge0, ok0 = _lines(t, ends[0], ends[1], margin)
-    wedge1, ok1 = _lines(t, ends[1], ends[0], margin)
-    chord, ok2 = _lines(ends[0], ends[1], t, margin)
-    ok = (ok0 & ok1 & ok2 & (starts.sum(axis=-1) == 1) & (faces < count)
-          & ~np.any((np.abs(out_of) <= margin) & real, axis=-1))  # else unsure
-    inside = np.all((out_of < -margin) | ~real, axis=-1)  # always touching
-    chain_len = max(1, int(faces[ok].max(initial=0)))
-    lines = np.zeros((3 + chain_len, *ok.shape, 3))
-    lines[0], lines[1], lines[2] = wedge0, wedge1, -chord  # the chord: + away from t
-    step = np.arange(chain_len)[:, None, None]
-    chain = (first + step) % count  # (c, m, k)
-    on = step < faces
-    k_all = np.broadcast_to(k_no[:, 0], chain.shape)
-    lines[3:, ..., 0] = np.where(on, -normal[k_all, chain, 0], 0.0)
-    lines[3:, ..., 1] = np.where(on, -normal[k_all, chain, 1], 0.0)
-    lines[3:, ..., 2] = np.where(on, offset[k_all, chain], np.inf)
-    lines[:4, ~ok] = 0.0
-    lines[4:, ~ok] = 0.0, 0.0, np.inf
-    lines[:, inside] = 0.0, 0.0, np.inf
-    return lines
-
 
 def _lines(p: np.ndarray, q: np.ndarray, towards: np.ndarray, margin: float
            ) -> tuple[np.ndarray, np.ndarray]:
@@ -259,13 +257,17 @@ class Heuristic:
 
     def visible(self, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """(n, m) whether the segment from each point to each target avoids the expanded
-        obstacles."""
-        n, m = len(points), len(targets)
-        segs = np.stack(np.broadcast_arrays(points[:, None, :], targets[None, :, :]), axis=2)
-        if self.expanded.is_empty:
-            return np.ones((n, m), dtype=bool)
-        lines = shapely.linestrings(segs.reshape(n * m, 2, 2))
-        return ~shapely.intersects(lines, self.expanded).reshape(n, m)
+        obstacles. A segment with an end on a vertex of them touches them (the corner
+        nodes are such vertices); shapely decides the others."""
+        corner = set(map(tuple, shapely.get_coordinates(self.expanded).tolist()))
+        p_free = np.array([p not in corner for p in map(tuple, points.tolist())], dtype=bool)
+        t_free = np.array([t not in corner for t in map(tuple, targets.tolist())], dtype=bool)
+        out = np.zeros((len(points), len(targets)), dtype=bool)
+        free = np.ix_(p_free, t_free)
+        segs = np.stack(np.broadcast_arrays(points[p_free, None], targets[None, t_free]), axis=2)
+        lines = shapely.linestrings(segs.reshape(-1, 2, 2))
+        out[free] = ~shapely.intersects(lines, self.expanded).reshape(segs.shape[:2])
+        return out
 
     @cached_property
     def cost_to_goal(self) -> np.ndarray:

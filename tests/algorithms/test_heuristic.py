@@ -80,6 +80,18 @@ def test_a_wall_with_an_inside_corner_is_cut_into_convex_pieces():
         wall).area == pytest.approx(0.0, abs=1e-12)
 
 
+def _shapely_visible(h, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    segs = np.stack(np.broadcast_arrays(points[:, None], targets[None]), axis=2)
+    lines = shapely.linestrings(segs.reshape(-1, 2, 2))
+    return ~shapely.intersects(lines, h.expanded).reshape(segs.shape[:2])
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_visibility_graph_equals_shapely(name):
+    h = _search(name).heuristic
+    assert np.array_equal(h.visible(h.nodes, h.nodes), _shapely_visible(h, h.nodes, h.nodes))
+
+
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_heuristic_equals_the_min_over_nodes_shapely_sees(name):
     h = _search(name).heuristic
@@ -88,7 +100,7 @@ def test_heuristic_equals_the_min_over_nodes_shapely_sees(name):
     points = rng.uniform(lo, hi, (400, 2))
     bound = (np.linalg.norm(points[:, None] - h.nodes[None], axis=-1) / h.U * h._discounted
              + h.cost_to_goal[None, :])
-    seen = h.visible(points, h.nodes) & np.isfinite(bound)
+    seen = _shapely_visible(h, points, h.nodes) & np.isfinite(bound)
     want = np.maximum(np.where(seen, bound, np.inf).min(axis=1) - h.goal_tolerance / h.U, 0.0)
     assert np.array_equal(h(points), want)
 
