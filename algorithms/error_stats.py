@@ -34,6 +34,7 @@ from algorithms.control import (
     design_controller,
 )
 from algorithms.error_flow import jacobian, remainder, switch
+from algorithms.error_flow import reference_pose as flow_reference_pose
 from algorithms.maneuvers import ALONG_TRACK_END, HEADING_END, Maneuver, Plan
 from algorithms.model import VesselModel
 
@@ -249,17 +250,7 @@ def _force_in_reference(f_global: np.ndarray, psi_r: float) -> np.ndarray:
 
 def reference_pose(m: Maneuver, tau: float) -> tuple[float, float, float]:
     """``m.reference(tau)`` for one scalar tau, in plain floats (no array overhead)."""
-    u, v, r = (float(x) for x in m.nu_r)
-    rt = r * tau
-    if abs(r) < 1e-12:
-        dx, dy = u * tau, v * tau
-    else:
-        sr, cr = math.sin(rt), math.cos(rt)
-        dx = (u * sr + v * (cr - 1.0)) / r
-        dy = (u * (1.0 - cr) + v * sr) / r
-    X, Y, psi = (float(x) for x in m.start)
-    c, s = math.cos(psi), math.sin(psi)
-    return X + c * dx - s * dy, Y + s * dx + c * dy, psi + rt
+    return flow_reference_pose(m.start, m.nu_r, float(tau))
 
 
 def _gaussian_correction(nu_r: np.ndarray, mean: np.ndarray, cov: np.ndarray, f_ref: np.ndarray

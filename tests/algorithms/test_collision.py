@@ -8,6 +8,7 @@ import pytest
 from scipy.integrate import quad
 from scipy.stats import multivariate_normal, norm
 from shapely.geometry import Polygon
+from trim_dynamics import TRIMS, trim_dynamics
 
 from algorithms.collision import (
     CollisionError,
@@ -17,17 +18,14 @@ from algorithms.collision import (
     survival_probability,
     truncated_moments,
 )
-from algorithms.control import design_controller
 from algorithms.error_stats import (
     ALONG,
     CROSS,
     HEADING,
-    maneuver_dynamics,
     predict_leg,
 )
 from algorithms.gate_kernel import gate_update, gated_leg, hull_gates, leg_samples
-from algorithms.maneuvers import Maneuver, trim_library
-from algorithms.model import load_vessel
+from algorithms.maneuvers import Maneuver
 from algorithms.obstacles import Footprint, ObstacleMap
 from sim.system2 import A2, C2, W2  # System 2 of 3.7.1: x = [v, r, y, psi]
 
@@ -156,21 +154,11 @@ def test_a_wall_alongside_is_gated_at_both_ends_of_the_hull():
                       h, limit) == 0
 
 
-VESSEL = load_vessel("icebreaker")
-TRIMS = trim_library(VESSEL, 0.15, np.radians(9.0))
-
-
-def _dyn(letter: str):
-    trim = TRIMS[letter]
-    return trim, maneuver_dynamics(VESSEL, design_controller(VESSEL, trim.nu, letter in "abc"),
-                                   VESSEL.W_nu)
-
-
 @pytest.mark.parametrize("letter", ["a", "b", "d", "h"])
 def test_the_compiled_leg_without_obstacles_is_the_mean_path_prediction(letter):
     # A 5 s trim (whole steps only) from a transition with a large mean error: every
     # sample and the end after the termination criterion equal predict_leg's.
-    trim, dyn = _dyn(letter)
+    trim, dyn = trim_dynamics(letter)
     m = Maneuver(letter, trim.nu, trim.tau, 5.0, np.array([1.0, -2.0, 0.4]))
     rng = np.random.default_rng(5)
     L = rng.normal(size=(6, 6)) * 0.02
@@ -188,7 +176,7 @@ def test_the_compiled_leg_without_obstacles_is_the_mean_path_prediction(letter):
 
 
 def test_a_leg_stops_once_its_survival_falls_below_the_floor():
-    trim, dyn = _dyn("b")
+    trim, dyn = trim_dynamics("b")
     m = Maneuver("b", trim.nu, trim.tau, 5.0, np.zeros(3))
     wall = ObstacleMap((Polygon([(0, 0.2), (3, 0.2), (3, 0.6), (0, 0.6)]),))
     cov = np.diag([1e-4, 1e-4, 1e-4, 1e-3, 4e-3, 0.01])

@@ -3,26 +3,15 @@
 from __future__ import annotations
 
 import numpy as np
+from trim_dynamics import TRIMS, trim_dynamics
 
-from algorithms.control import design_controller
 from algorithms.error_flow import flow_cov, flow_mean, switch
-from algorithms.error_stats import ALONG, CROSS, covariance_propagator, maneuver_dynamics
-from algorithms.maneuvers import trim_library
-from algorithms.model import load_vessel
-
-VESSEL = load_vessel("icebreaker")
-TRIMS = trim_library(VESSEL, 0.15, np.radians(9.0))
-
-
-def _dyn(letter: str):
-    trim = TRIMS[letter]
-    return trim, maneuver_dynamics(VESSEL, design_controller(VESSEL, trim.nu, letter in "abc"),
-                                   VESSEL.W_nu)
+from algorithms.error_stats import ALONG, CROSS, covariance_propagator
 
 
 def test_runge_kutta_flows_match_the_exact_exponentials():
     # The leg's last partial step and the switch shift have no cached exponential.
-    _, dyn = _dyn("b")
+    _, dyn = trim_dynamics("b")
     rng = np.random.default_rng(2)
     L = rng.normal(size=(6, 6)) * 0.05
     S0 = L @ L.T
@@ -33,7 +22,7 @@ def test_runge_kutta_flows_match_the_exact_exponentials():
         got = flow_cov(S0, dyn.A0, dyn.W, h, h > 0)
         assert np.abs(got - exact).max() < 3e-5 * np.abs(exact).max()
     # the linear mean with a rotating force against the augmented exponential of (3.74)
-    _, dyn = _dyn("a")
+    _, dyn = trim_dynamics("a")
     e0, f = rng.normal(size=6) * 0.01, np.array([0.001, -0.002])
     g = np.array([f[0], f[1], 0, 0, 0, 0])  # psi_r(0) = 0
     exact = (dyn.mean_propagator(2.3) @ np.concatenate([e0, [1.0], g]))[:6]
@@ -45,7 +34,7 @@ def test_a_run_behind_on_a_straight_switches_late_on_the_end_line():
     # Trim b, 5 s, 5 cm behind at the planned end and at the reference speed: the criterion
     # fires about 0.05 / 0.15 s later, with the along-track error zeroed there and the
     # cross-track error carried through.
-    trim, dyn = _dyn("b")
+    trim, dyn = trim_dynamics("b")
     mean = np.zeros(6)
     mean[ALONG], mean[CROSS] = -0.05, 0.02
     cov = np.diag([1e-5, 1e-5, 1e-5, 1e-4, 1e-4, 1e-4])

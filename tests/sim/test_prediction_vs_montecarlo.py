@@ -24,6 +24,19 @@ CROSS_MEAN_TOL = 0.08 + 3 * 0.022
 HEADING_SD_TOL = 0.055 + 3 * 0.016
 
 
+def _against_monte_carlo(scenario: str, plan_text: str):
+    """The plan's prediction against a RUNS-run Monte Carlo: (samples, cross-track and
+    heading comparisons)."""
+    sc = load_scenario(scenario)
+    plan = sc.plan(*parse_plan(plan_text))
+    pred = predict(plan, sc.vessel)
+    mc = run_plan(plan, plan_controllers(sc.vessel, plan), sc.vessel, runs=RUNS,
+                  samples=(pred.maneuver, pred.tau), seed=11)
+    assert mc.timeouts == 0 and mc.unfinished == 0
+    return (len(pred.t), compare(pred, mc, "cross", floor=0.1 * float(pred.std(CROSS).max())),
+            compare(pred, mc, "heading", floor=0.1 * float(pred.std(HEADING).max())))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("scenario", "plan_text"),
@@ -34,15 +47,8 @@ HEADING_SD_TOL = 0.055 + 3 * 0.016
     ],
 )
 def test_prediction_matches_the_nonlinear_plant(scenario, plan_text):
-    sc = load_scenario(scenario)
-    plan = sc.plan(*parse_plan(plan_text))
-    pred = predict(plan, sc.vessel)
-    mc = run_plan(plan, plan_controllers(sc.vessel, plan), sc.vessel, runs=RUNS,
-                  samples=(pred.maneuver, pred.tau), seed=11)
-    assert mc.timeouts == 0 and mc.unfinished == 0
-    cross = compare(pred, mc, "cross", floor=0.1 * float(pred.std(CROSS).max()))
-    heading = compare(pred, mc, "heading", floor=0.1 * float(pred.std(HEADING).max()))
-    assert cross.samples > 0.8 * len(pred.t)
+    samples, cross, heading = _against_monte_carlo(scenario, plan_text)
+    assert cross.samples > 0.8 * samples
     assert cross.worst_std_ratio < CROSS_SD_TOL
     assert cross.worst_mean_gap < CROSS_MEAN_TOL
     assert heading.worst_std_ratio < HEADING_SD_TOL
@@ -68,14 +74,8 @@ def test_a_reversal_switches_where_the_executor_does():
     # off by 3.6x, heading mean by 3.7 sd, in this test's Monte Carlo); the marched switch
     # of error_flow.switch measured 0.28 and 0.10 (cross-track mean 0.14 sd): tolerances
     # are those plus three standard errors.
-    sc = load_scenario("scenarios/wall_backout.toml")
-    plan = sc.plan(*parse_plan("ei5cw(0.075,-0.625)c5a5b5b5"))
-    pred = predict(plan, sc.vessel)
-    mc = run_plan(plan, plan_controllers(sc.vessel, plan), sc.vessel, runs=RUNS,
-                  samples=(pred.maneuver, pred.tau), seed=11)
-    assert mc.timeouts == 0 and mc.unfinished == 0
-    cross = compare(pred, mc, "cross", floor=0.1 * float(pred.std(CROSS).max()))
-    heading = compare(pred, mc, "heading", floor=0.1 * float(pred.std(HEADING).max()))
+    _, cross, heading = _against_monte_carlo("scenarios/wall_backout.toml",
+                                             "ei5cw(0.075,-0.625)c5a5b5b5")
     assert cross.worst_std_ratio < 0.28 + 3 * 0.016
     assert cross.worst_mean_gap < 0.15 + 3 * 0.022
     assert heading.worst_mean_gap < 0.10 + 3 * 0.022
