@@ -23,6 +23,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 from shapely.geometry import Polygon
 
 from algorithms.collision import leg_with_gates, optimal_sample_time, plan_collision_probability
@@ -35,7 +36,7 @@ from algorithms.error_stats import (
     predict,
     reference_pose,
 )
-from algorithms.heuristic import Heuristic, corner_waypoints
+from algorithms.heuristic import ConvexPieces, Heuristic, corner_waypoints
 from algorithms.maneuvers import (
     POSITION_FEEDBACK,
     TRIM_GRID,
@@ -45,7 +46,6 @@ from algorithms.maneuvers import (
     PlanError,
     approaches,
     displacement,
-    motion_group,
     trim_library,
 )
 from algorithms.model import VesselModel
@@ -183,10 +183,11 @@ class _Search:
     dt_obs: float = field(init=False)
     f_global: np.ndarray = field(init=False)
     targets: np.ndarray = field(init=False)
-    local_hulls: dict[tuple[str, float], np.ndarray] = field(init=False, default_factory=dict)
     trim_letters: list[str] = field(init=False)
     trim_steps: np.ndarray = field(init=False)
     trim_nus: dict[str, tuple[float, ...]] = field(init=False)
+    obstacle_pieces: ConvexPieces = field(init=False)
+    hull_corners: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
         p = self.problem
@@ -209,6 +210,8 @@ class _Search:
         self.trim_steps = np.array([displacement(trim.nu, p.trim_duration)
                                     for trim in self.trims.values()])
         self.trim_nus = {letter: tuple(trim.nu.tolist()) for letter, trim in self.trims.items()}
+        self.obstacle_pieces = ConvexPieces(self.obstacles.union)
+        self.hull_corners = p.footprint.corners(np.zeros(3))[0]  # in the hull's own frame
 
     def candidates(self, node: _Node) -> tuple[list[str | Approach], np.ndarray, np.ndarray]:
         """The children of a node before their maneuvers are built (``maneuvers``): each a
@@ -256,21 +259,22 @@ class _Search:
 
     def nominal_path(self, ms: tuple[Maneuver, ...]) -> np.ndarray | None:
         """Reference positions (n, 2) along maneuvers ms every CHECK_STEP_S, or None where
-        the hull touches an obstacle on them."""
-        points = np.concatenate([_moved(m.start, self._local_hulls(m)) for m in ms])
-        return None if self.obstacles.hulls_hit(points[:, 1:]).any() else points[:, 0]
-
-    def _local_hulls(self, m: Maneuver) -> np.ndarray:
-        """Reference position and hull corners (n, 5, 2) of maneuver m every CHECK_STEP_S in
-        its start pose's frame: the same for every maneuver of one trim and duration (3.20),
-        so computed once per search."""
-        key = (m.letter, m.duration)
-        if key not in self.local_hulls:
-            taus = np.linspace(0.0, m.duration, max(2, math.ceil(m.duration / CHECK_STEP_S) + 1))
-            delta = motion_group(m.nu_r, taus)
-            self.local_hulls[key] = np.concatenate(
-                [delta[:, None, :2], self.problem.footprint.corners(delta)], axis=1)
-        return self.local_hulls[key]
+        the hull touches an obstacle on them. ``_sweep`` decides each hull against the
+        obstacles' convex pieces; shapely only the hulls it leaves unsure."""
+        pieces, paths, unsure = self.obstacle_pieces, [], []
+        for m in ms:
+            n = max(2, math.ceil(m.duration / CHECK_STEP_S) + 1)
+            path, corners, sure = np.empty((n, 2)), np.empty((n, 4, 2)), np.empty(n, bool)
+            if _sweep(m.start, m.nu_r, float(m.duration), self.hull_corners, pieces.ring,
+                      pieces.count, pieces.normal, pieces.convex, pieces.margin, path,
+                      corners, sure):
+                return None
+            paths.append(path)
+            unsure.append(corners[~sure])
+        unsure = np.concatenate(unsure)
+        if len(unsure) and self.obstacles.hulls_hit(unsure).any():
+            return None
+        return np.concatenate(paths)
 
     def evaluate(self, parent_id: int, parent: _Node, ms: tuple[Maneuver, ...],
                  end: np.ndarray | None = None, g_max: float = math.inf
@@ -320,14 +324,76 @@ class _Search:
         return _Node(parent_id, ms, end, nu, mean, cov, T, T_cost, log_clear)
 
 
-def _moved(pose: np.ndarray, local: np.ndarray) -> np.ndarray:
-    """Points (..., 2) given in the frame of ``pose`` in the world frame."""
-    X, Y, psi = (float(x) for x in pose)
-    c, s = math.cos(psi), math.sin(psi)
-    out = np.empty_like(local)
-    out[..., 0] = X + c * local[..., 0] - s * local[..., 1]
-    out[..., 1] = Y + s * local[..., 0] + c * local[..., 1]
-    return out
+@njit(cache=True)
+def _sweep(pose: np.ndarray, nu: np.ndarray, duration: float, hull: np.ndarray,
+           ring: np.ndarray, count: np.ndarray, normal: np.ndarray, convex: np.ndarray,
+           margin: float, path: np.ndarray, corners: np.ndarray, sure: np.ndarray) -> bool:
+    """The hull every CHECK_STEP_S along a maneuver from ``pose`` held at ``nu`` for
+    ``duration`` (3.20) against convex pieces (``heuristic.ConvexPieces``): True as soon as
+    one certainly touches a convex piece; else path (n, 2) and corners (n, 4, 2) are the
+    reference positions and hull corners, to the bit those of ``motion_group`` at
+    ``np.linspace(0, duration, n)``, ``Footprint.corners`` and the move to the pose, and
+    ``sure`` marks the hulls certainly clear of every piece.
+
+    Separating axes: a convex hull and piece are apart exactly when their projections on
+    an edge normal of either are; the widest gap (negative: the least overlap) decides
+    with the pieces' margin.
+    """
+    n = len(path)
+    u, v, r = nu[0], nu[1], nu[2]
+    X, Y, psi = pose[0], pose[1], pose[2]
+    c0, s0 = math.cos(psi), math.sin(psi)
+    step = duration / (n - 1)
+    axes = np.empty((4, 2))
+    for i in range(n):
+        if i == n - 1:
+            t = duration
+        elif step == 0.0:
+            t = i / (n - 1) * duration
+        else:
+            t = i * step
+        rt = r * t
+        if abs(r) < 1e-12:
+            dx, dy = u * t, v * t
+        else:
+            dx = (u * math.sin(rt) + v * (math.cos(rt) - 1.0)) / r
+            dy = (u * (1.0 - math.cos(rt)) + v * math.sin(rt)) / r
+        c, s = math.cos(rt), math.sin(rt)
+        path[i, 0] = X + c0 * dx - s0 * dy
+        path[i, 1] = Y + s0 * dx + c0 * dy
+        for j in range(4):
+            lx = dx + (hull[j, 0] * c - hull[j, 1] * s)
+            ly = dy + (hull[j, 0] * s + hull[j, 1] * c)
+            corners[i, j, 0] = X + c0 * lx - s0 * ly
+            corners[i, j, 1] = Y + s0 * lx + c0 * ly
+        for j in range(4):
+            ex = corners[i, (j + 1) % 4, 0] - corners[i, j, 0]
+            ey = corners[i, (j + 1) % 4, 1] - corners[i, j, 1]
+            length = math.hypot(ex, ey)
+            axes[j, 0], axes[j, 1] = ey / length, -ex / length
+        sure[i] = True
+        for k in range(len(count)):
+            gap = -math.inf
+            for e in range(count[k] + 4):  # the piece's edge normals, then the hull's
+                if e < count[k]:
+                    ax, ay = normal[k, e, 0], normal[k, e, 1]
+                else:
+                    ax, ay = axes[e - count[k], 0], axes[e - count[k], 1]
+                lo_h, hi_h, lo_p, hi_p = math.inf, -math.inf, math.inf, -math.inf
+                for j in range(4):
+                    x = ax * corners[i, j, 0] + ay * corners[i, j, 1]
+                    lo_h, hi_h = min(lo_h, x), max(hi_h, x)
+                for q in range(count[k]):
+                    x = ax * ring[k, q, 0] + ay * ring[k, q, 1]
+                    lo_p, hi_p = min(lo_p, x), max(hi_p, x)
+                gap = max(gap, lo_h - hi_p, lo_p - hi_h)
+                if gap > margin:
+                    break  # apart
+            if gap < -margin and convex[k]:
+                return True
+            if gap <= margin:
+                sure[i] = False
+    return False
 
 
 def _end(m: Maneuver) -> np.ndarray:

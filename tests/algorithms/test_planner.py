@@ -11,11 +11,11 @@ from shapely.geometry import Polygon
 
 from algorithms.collision import plan_collision_probability
 from algorithms.heuristic import corner_waypoints
-from algorithms.maneuvers import Maneuver, relative
+from algorithms.maneuvers import Maneuver, motion_group, relative
 from algorithms.model import load_vessel
 from algorithms.obstacles import Footprint, ObstacleMap
 from algorithms.plan_io import format_plan, parse_plan
-from algorithms.planner import NoPlanError, PlanningProblem, _Search, plan
+from algorithms.planner import NoPlanError, PlanningProblem, _Search, _sweep, plan
 from algorithms.scenario import load_scenario
 
 VESSEL = load_vessel()
@@ -54,7 +54,7 @@ def test_heuristic_never_exceeds_the_cost_to_go_along_the_plan_found(robust):
     assert h[0] > 0.8 * robust.duration  # and it is informative
 
 
-def test_nominal_path_moves_each_trims_cached_hull_to_the_start_pose():
+def test_nominal_path_follows_the_reference_and_rejects_a_hull_in_the_block():
     search = _Search(_problem(), False)
     trim = search.trims["a"]
     clear = Maneuver("a", trim.nu, trim.tau, 5.0, np.array([0.0, -2.0, 0.3]))
@@ -64,6 +64,47 @@ def test_nominal_path_moves_each_trims_cached_hull_to_the_start_pose():
     # the same trim and duration from a pose whose hull ends in the block: rejected
     assert search.nominal_path((Maneuver("a", trim.nu, trim.tau, 5.0,
                                          np.array([0.8, 0.0, 0.0])),)) is None
+
+
+def test_sweep_samples_hulls_as_motion_group_and_footprint_do_and_agrees_with_shapely():
+    # the compiled sweep against the numpy sampling it replaces, to the bit, and its
+    # verdicts against shapely, for random maneuvers around and through the block
+    search = _Search(_problem(), False)
+    pieces, fp, block = search.obstacle_pieces, Footprint(), ObstacleMap((BLOCK,))
+    rng = np.random.default_rng(4)
+    verdicts = set()
+    for k in range(400):
+        letter = "abcdfghiw"[k % 9]
+        trim = search.trims["b" if letter == "w" else letter]
+        start = np.array([rng.uniform(-0.5, 4.5), rng.uniform(-2.0, 2.0), rng.uniform(-4, 4)])
+        duration = (5.0, float(rng.uniform(0.0, 12.0)), 0.0)[k % 3]
+        n = max(2, math.ceil(duration / 0.25) + 1)
+        delta = motion_group(trim.nu, np.linspace(0.0, duration, n))
+        local = np.concatenate([delta[:, None, :2], fp.corners(delta)], axis=1)
+        c, s = math.cos(start[2]), math.sin(start[2])
+        want = np.stack([start[0] + c * local[..., 0] - s * local[..., 1],
+                         start[1] + s * local[..., 0] + c * local[..., 1]], axis=-1)
+        hits = block.hulls_hit(want[:, 1:])
+        path, corners, sure = np.empty((n, 2)), np.empty((n, 4, 2)), np.empty(n, bool)
+        if _sweep(start, trim.nu, duration, search.hull_corners, pieces.ring, pieces.count,
+                  pieces.normal, pieces.convex, pieces.margin, path, corners, sure):
+            assert hits.any()
+            verdicts.add("touching")
+        else:
+            assert np.array_equal(path, want[:, 0]) and np.array_equal(corners, want[:, 1:])
+            assert not hits[sure].any()
+            verdicts.add("clear" if sure.all() else "unsure")
+        m = Maneuver(letter, trim.nu, trim.tau, duration, start)
+        assert (search.nominal_path((m,)) is None) == hits.any()
+    assert verdicts >= {"touching", "clear"}
+    # a hull whose bow lies on the block's edge is left to shapely, which finds the touch
+    b = search.trims["b"]
+    graze = np.array([1.5 - 0.5 * fp.length, 0.0, 0.0])
+    path, corners, sure = np.empty((2, 2)), np.empty((2, 4, 2)), np.empty(2, bool)
+    assert not _sweep(graze, b.nu, 0.0, search.hull_corners, pieces.ring, pieces.count,
+                      pieces.normal, pieces.convex, pieces.margin, path, corners, sure)
+    assert not sure.any()
+    assert search.nominal_path((Maneuver("b", b.nu, b.tau, 0.0, graze),)) is None
 
 
 def test_incremental_collision_probability_equals_the_whole_plan_evaluation(robust):
