@@ -10,11 +10,13 @@ to every node it sees, h = min_n (C_n + c_n) (3.149), less the goal tolerance.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
 import shapely
+from numba import njit
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from shapely.geometry import Polygon
@@ -134,14 +136,34 @@ class ConvexPieces:
     def segments(self, points: np.ndarray, lines: np.ndarray) -> np.ndarray:
         """CLEAR, TOUCHING or UNSURE (n, m) for the segment from each point (n, 2) to each
         target whose ``shadows`` are lines."""
-        value = (points @ lines[..., :2].reshape(-1, 2).T + lines[..., 2].ravel()
-                 ).reshape(len(points), *lines.shape[:-1])
-        wedge = np.minimum(value[:, 0], value[:, 1])
-        chord, inside = value[:, 2], value[:, 3:].min(axis=1)  # (n, m, k)
-        m = self.margin
-        touching = ((wedge > m) & ((chord > m) | (inside > m)) & self.convex).any(axis=-1)
-        clear = ((wedge < -m) | ((chord < -m) & (inside < -m))).all(axis=-1)
-        return np.where(touching, TOUCHING, np.where(clear, CLEAR, UNSURE))
+        out = np.empty((len(points), lines.shape[1]), dtype=np.int8)
+        _segments(np.ascontiguousarray(points, dtype=float), lines, self.convex, self.margin,
+                  out)
+        return out
+
+
+@njit(cache=True)
+def _segments(points: np.ndarray, lines: np.ndarray, convex: np.ndarray, margin: float,
+              out: np.ndarray) -> None:
+    """``ConvexPieces.segments`` into out (n, m)."""
+    for i in range(points.shape[0]):
+        x, y = points[i, 0], points[i, 1]
+        for j in range(lines.shape[1]):
+            out[i, j] = CLEAR
+            for k in range(lines.shape[2]):
+                a = lines[:, j, k]
+                wedge = min(a[0, 0] * x + a[0, 1] * y + a[0, 2],
+                            a[1, 0] * x + a[1, 1] * y + a[1, 2])
+                chord = a[2, 0] * x + a[2, 1] * y + a[2, 2]
+                inside = math.inf
+                for q in range(3, len(a)):
+                    inside = min(inside, a[q, 0] * x + a[q, 1] * y + a[q, 2])
+                if wedge > margin and (chord > margin or inside > margin) and convex[k]:
+                    out[i, j] = TOUCHING
+                    break
+                if not (wedge < -margin or (chord < -margin and inside < -margin)):
+                    out[i, j] = UNSURE
+
 
 def _lines(p: np.ndarray, q: np.ndarray, towards: np.ndarray, margin: float
            ) -> tuple[np.ndarray, np.ndarray]:
