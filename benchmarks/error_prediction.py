@@ -27,9 +27,9 @@ from algorithms.model import load_vessel
 from algorithms.plan_io import format_plan, parse_plan
 from algorithms.scenario import load_scenario
 from sim.montecarlo import run_plan
+from sim.plant import with_drag
 from sim.validation import COMPONENTS, compare
 
-DRAG = ("du2", "dv2", "dvr", "drv", "dr2")
 CASES = [
     ("scenarios/eccbaw.toml", "eccbaw"),
     ("scenarios/reverse.toml", "ehhdhh"),
@@ -46,12 +46,6 @@ def time_prediction(plan, vessel, controllers, repeats: int = 30) -> float:
         predict(plan, vessel, controllers=controllers)
         times.append(time.perf_counter() - t0)
     return float(np.median(times))
-
-
-def with_drag(vessel, scale: float):
-    """The vessel with its plant's quadratic drag coefficients scaled by ``scale``."""
-    p = vessel.plant
-    return replace(vessel, plant=replace(p, **{k: scale * getattr(p, k) for k in DRAG}))
 
 
 def report(pred, mc, label: str) -> None:

@@ -13,12 +13,21 @@ additive noise).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from algorithms.allocation import allocate, applied_force, slew_azimuth
 from algorithms.model import VesselModel, f_body
+
+QUADRATIC_DRAG = ("du2", "dv2", "dvr", "drv", "dr2")
+
+
+def with_drag(model: VesselModel, scale: float) -> VesselModel:
+    """The vessel with its plant's quadratic drag coefficients scaled by ``scale``: the
+    model error the predictions tolerate, for the benchmarks' sensitivity runs."""
+    p = model.plant
+    return replace(model, plant=replace(p, **{k: scale * getattr(p, k) for k in QUADRATIC_DRAG}))
 
 
 def nonlinear_terms(model: VesselModel, nu: np.ndarray) -> np.ndarray:
