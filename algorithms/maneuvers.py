@@ -163,8 +163,8 @@ class _Turn:
     __slots__ = ("abs_r", "ahead", "cx", "cy", "k_num", "psi", "sign")
 
     def __init__(self, pose: np.ndarray, nu: np.ndarray) -> None:
-        u, v, r = (float(x) for x in nu)
-        X, Y, psi = (float(x) for x in pose)
+        u, v, r = map(float, nu)
+        X, Y, psi = map(float, pose)
         cb0, cb1 = -v / r, u / r  # centre of the turn in the start body frame
         cps, sps = math.cos(psi), math.sin(psi)
         self.cx, self.cy = X + (cps * cb0 - sps * cb1), Y + (sps * cb0 + cps * cb1)
@@ -375,21 +375,12 @@ def _leg_time(pose: np.ndarray | tuple, wx: float, wy: float, trim_b: Trim) -> f
 
 def displacement(nu: np.ndarray, t: float) -> tuple[float, float, float]:
     """``motion_group(nu, t)`` for one scalar t, in plain floats (3.20)."""
-    u, v, r = (float(x) for x in nu)
+    u, v, r = map(float, nu)
     rt = r * t
     if abs(r) < 1e-12:
         return u * t, v * t, rt
     sr, cr = math.sin(rt), math.cos(rt)
     return (u * sr + v * (cr - 1.0)) / r, (u * (1.0 - cr) + v * sr) / r, rt
-
-
-def moved(pose: np.ndarray | tuple, delta: tuple[float, float, float]
-          ) -> tuple[float, float, float]:
-    """``compose(pose, delta)`` for one pose and one delta, in plain floats (3.21)."""
-    X, Y, psi = (float(x) for x in pose)
-    dx, dy, dpsi = delta
-    c, s = math.cos(psi), math.sin(psi)
-    return X + c * dx - s * dy, Y + s * dx + c * dy, psi + dpsi
 
 
 class Approach(NamedTuple):
@@ -420,21 +411,36 @@ def approaches(start: np.ndarray, waypoints: np.ndarray, trims: dict[str, Trim]
     """The approach of ``build_plan`` to each waypoint (n, 2) from one start pose, None where
     it raises PlanError: the alignment of 3.4.2 with each turn's centre and radius computed
     once for all waypoints, in plain floats, and no Maneuver built."""
+    X, Y, psi = map(float, start)
+    c, s = math.cos(psi), math.sin(psi)
     turns = {x: _Turn(start, trims[x].nu) for x in AUTO_ALIGN}
     b = trims["b"]
     out: list[Approach | None] = []
     for waypoint, (wx, wy) in zip(waypoints, waypoints.tolist(), strict=True):
         try:
             found = _alignment(start, wx, wy, turns)
-            if found is None:
-                letter, t, leg_start = None, 0.0, tuple(float(x) for x in start)
-            else:
-                letter, t = found
-                leg_start = moved(start, displacement(trims[letter].nu, t))
-            leg_time = _leg_time(leg_start, wx, wy, b)
         except PlanError:
             out.append(None)
             continue
-        end = moved(leg_start, displacement(b.nu, leg_time))
+        if found is None:
+            letter, t, leg_start, lc, ls = None, 0.0, (X, Y, psi), c, s
+        else:
+            letter, t = found
+            leg_start = _after(X, Y, psi, c, s, trims[letter].nu, t)
+            lc, ls = math.cos(leg_start[2]), math.sin(leg_start[2])
+        ahead = lc * (wx - leg_start[0]) + ls * (wy - leg_start[1])  # as _leg_time
+        if ahead <= 1e-9:
+            out.append(None)
+            continue
+        leg_time = ahead / b.nu[0]
+        end = _after(*leg_start, lc, ls, b.nu, leg_time)
         out.append(Approach((waypoint[0], waypoint[1]), letter, t, leg_start, leg_time, end))
     return out
+
+
+def _after(X: float, Y: float, psi: float, c: float, s: float, nu: np.ndarray, t: float
+           ) -> tuple[float, float, float]:
+    """``compose((X, Y, psi), motion_group(nu, t))`` for one scalar t, in plain floats, with
+    c, s the cosine and sine of psi."""
+    dx, dy, dpsi = displacement(nu, t)
+    return X + c * dx - s * dy, Y + s * dx + c * dy, psi + dpsi

@@ -219,24 +219,26 @@ class _Search:
         3.4.2) to a waypoint or the goal; with their end poses (n, 3) and the time each
         adds to T_cost (3.146)."""
         p = self.problem
-        X, Y, psi = (float(x) for x in node.pose)
+        X, Y, psi = map(float, node.pose)
         c, s = math.cos(psi), math.sin(psi)
         steps, letters = self.trim_steps, self.trim_letters
         if not np.any(node.nu):  # holding still at rest changes nothing but the clock
             keep = [k for k, letter in enumerate(letters) if letter != "e"]
             steps, letters = steps[keep], [letters[k] for k in keep]
         dx, dy, dpsi = steps.T
-        ends = [np.stack([X + c * dx - s * dy, Y + s * dx + c * dy, psi + dpsi], axis=1)]
         far = np.hypot(self.targets[:, 0] - X, self.targets[:, 1] - Y) >= 1e-6
         # None: inside the turning circle, or behind after the turn
         legs = [a for a in approaches(node.pose, self.targets[far], self.trims)
                 if a is not None]
-        added = [float(p.trim_duration)] * len(letters)
-        for a in legs:
-            ends.append(np.array([a.end]))
-            added.append(p.cw * a.leg_time if a.align is None
-                         else a.align_time + p.cw * a.leg_time)
-        return [*letters, *legs], np.concatenate(ends), np.array(added)
+        ends = np.empty((len(letters) + len(legs), 3))
+        ends[:len(letters)] = np.stack([X + c * dx - s * dy, Y + s * dx + c * dy, psi + dpsi],
+                                       axis=1)
+        if legs:
+            ends[len(letters):] = [a.end for a in legs]
+        added = [float(p.trim_duration)] * len(letters) + [
+            p.cw * a.leg_time if a.align is None else a.align_time + p.cw * a.leg_time
+            for a in legs]
+        return [*letters, *legs], ends, np.array(added)
 
     def maneuvers(self, node: _Node, child: str | Approach) -> tuple[Maneuver, ...]:
         """The maneuvers of one of ``candidates(node)``."""
