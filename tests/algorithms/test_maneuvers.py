@@ -122,8 +122,9 @@ def test_auto_alignment_chooses_the_quicker_forward_turn(trims):
 
 
 def test_approaches_equal_build_plan_for_every_waypoint(trims):
-    # the planner's waypoint children (approaches) against one build_plan per waypoint, from
-    # random poses, with waypoints far, near, on the pose, behind and straight ahead
+    # the planner's waypoint children (approaches, compiled) against one build_plan per
+    # waypoint, to the bit, from random poses, with waypoints far, near, on the pose,
+    # behind and straight ahead
     rng = np.random.default_rng(7)
     seen = set()
     for k in range(300):
@@ -143,12 +144,11 @@ def test_approaches_equal_build_plan_for_every_waypoint(trims):
             assert [m.letter for m in ms] == [m.letter for m in want]
             seen.add(ms[0].letter)
             for m, w in zip(ms, want, strict=True):
-                assert m.duration == pytest.approx(w.duration, rel=1e-12, abs=1e-12)
-                assert m.start == pytest.approx(w.start, abs=1e-12)
+                assert m.duration == w.duration and np.array_equal(m.start, w.start)
                 assert (m.align, m.waypoint) == (w.align, w.waypoint)
             if ms[0].align:
                 assert ms[0].duration == align_time(pose, trims[ms[0].letter].nu, wp)
-            assert got.end == pytest.approx(want[-1].end, abs=1e-12)
+            assert np.array_equal(got.end, want[-1].end)
     assert seen >= {None, "a", "c", "w"}
 
 
