@@ -147,22 +147,55 @@ def _segments(points: np.ndarray, lines: np.ndarray, convex: np.ndarray, margin:
               out: np.ndarray) -> None:
     """``ConvexPieces.segments`` into out (n, m)."""
     for i in range(points.shape[0]):
-        x, y = points[i, 0], points[i, 1]
         for j in range(lines.shape[1]):
-            out[i, j] = CLEAR
-            for k in range(lines.shape[2]):
-                a = lines[:, j, k]
-                wedge = min(a[0, 0] * x + a[0, 1] * y + a[0, 2],
-                            a[1, 0] * x + a[1, 1] * y + a[1, 2])
-                chord = a[2, 0] * x + a[2, 1] * y + a[2, 2]
-                inside = math.inf
-                for q in range(3, len(a)):
-                    inside = min(inside, a[q, 0] * x + a[q, 1] * y + a[q, 2])
-                if wedge > margin and (chord > margin or inside > margin) and convex[k]:
-                    out[i, j] = TOUCHING
-                    break
-                if not (wedge < -margin or (chord < -margin and inside < -margin)):
-                    out[i, j] = UNSURE
+            out[i, j] = _segment(points[i, 0], points[i, 1], lines[:, j], convex, margin)
+
+
+@njit(cache=True)
+def _segment(x: float, y: float, lines: np.ndarray, convex: np.ndarray, margin: float
+             ) -> int:
+    """CLEAR, TOUCHING or UNSURE for the segment from (x, y) to the target whose shadows
+    behind the pieces are lines (l, k, 3)."""
+    status = CLEAR
+    for k in range(lines.shape[1]):
+        a = lines[:, k]
+        wedge = min(a[0, 0] * x + a[0, 1] * y + a[0, 2], a[1, 0] * x + a[1, 1] * y + a[1, 2])
+        chord = a[2, 0] * x + a[2, 1] * y + a[2, 2]
+        inside = math.inf
+        for q in range(3, len(a)):
+            inside = min(inside, a[q, 0] * x + a[q, 1] * y + a[q, 2])
+        if wedge > margin and (chord > margin or inside > margin) and convex[k]:
+            return TOUCHING
+        if not (wedge < -margin or (chord < -margin and inside < -margin)):
+            status = UNSURE
+    return status
+
+
+@njit(cache=True)
+def _first_seen(points: np.ndarray, nodes: np.ndarray, cost: np.ndarray, U: float,
+                discount: np.ndarray, lines: np.ndarray, convex: np.ndarray, margin: float,
+                known: np.ndarray, total: np.ndarray, ask: np.ndarray) -> None:
+    """``Heuristic.__call__``'s min before the tolerance into total (n,): per point the
+    bound c_n + C_n (c_n = distance / U x discount, with the operations of numpy's norm) of
+    its first node in increasing bound whose segment is clear, by ``known`` (n, m) where
+    shapely has answered (-1 where not), else by the shadows; ask (n,) the node whose unsure
+    segment comes first, -1 where none does (then total is final)."""
+    for i in range(points.shape[0]):
+        x, y = points[i, 0], points[i, 1]
+        bound = np.empty(len(nodes))
+        for j in range(len(nodes)):
+            dx, dy = x - nodes[j, 0], y - nodes[j, 1]
+            bound[j] = math.sqrt(dx * dx + dy * dy) / U * discount[j] + cost[j]
+        total[i], ask[i] = math.inf, -1
+        for j in np.argsort(bound):
+            seen = known[i, j] if known[i, j] >= 0 else _segment(x, y, lines[:, j], convex,
+                                                                 margin)
+            if seen == CLEAR:
+                total[i] = bound[j]
+                break
+            if seen == UNSURE:
+                ask[i] = j
+                break
 
 
 def _lines(p: np.ndarray, q: np.ndarray, towards: np.ndarray, margin: float
@@ -280,15 +313,18 @@ class Heuristic:
     def visible(self, points: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """(n, m) whether the segment from each point to each target avoids the expanded
         obstacles. A segment with an end on a vertex of them touches them (the corner
-        nodes are such vertices); shapely decides the others."""
+        nodes are such vertices); ``ConvexPieces`` decides the others, shapely those it
+        leaves unsure."""
         corner = set(map(tuple, shapely.get_coordinates(self.expanded).tolist()))
         p_free = np.array([p not in corner for p in map(tuple, points.tolist())], dtype=bool)
         t_free = np.array([t not in corner for t in map(tuple, targets.tolist())], dtype=bool)
+        free_p, free_t = points[p_free], targets[t_free]
+        status = self._pieces.segments(free_p, self._pieces.shadows(free_t))
+        i, j = np.nonzero(status == UNSURE)
+        lines = shapely.linestrings(np.stack([free_p[i], free_t[j]], axis=1))
+        status[i, j] = np.where(shapely.intersects(lines, self.expanded), TOUCHING, CLEAR)
         out = np.zeros((len(points), len(targets)), dtype=bool)
-        free = np.ix_(p_free, t_free)
-        segs = np.stack(np.broadcast_arrays(points[p_free, None], targets[None, t_free]), axis=2)
-        lines = shapely.linestrings(segs.reshape(-1, 2, 2))
-        out[free] = ~shapely.intersects(lines, self.expanded).reshape(segs.shape[:2])
+        out[np.ix_(p_free, t_free)] = status == CLEAR
         return out
 
     @cached_property
@@ -310,23 +346,21 @@ class Heuristic:
         them into clear, blocked and unsure, and shapely is asked only about the unsure
         segments before a point's first clear one in that order.
         """
-        points = np.atleast_2d(np.asarray(points, dtype=float))
+        points = np.ascontiguousarray(np.atleast_2d(points), dtype=float)
         reach = self._reaching
         P, C = self.nodes[reach], self.cost_to_goal[reach]
-        c = np.linalg.norm(points[:, None] - P[None], axis=-1) / self.U * self._discounted[reach]
-        bound = c + C[None, :]
-        order = np.argsort(bound, axis=1)
-        rows = np.arange(len(points))
-        status = self._pieces.segments(points, self._reaching_shadows)[rows[:, None], order]
+        known = np.full((len(points), len(P)), -1, dtype=np.int8)
+        total, ask = np.empty(len(points)), np.empty(len(points), dtype=np.int64)
         while True:
-            first = (status != TOUCHING).argmax(axis=1)  # 0 also when all are blocked
-            ask = np.flatnonzero(status[rows, first] == UNSURE)
-            if ask.size == 0:
+            _first_seen(points, P, C, float(self.U), self._discounted[reach],
+                        self._reaching_shadows, self._pieces.convex, self._pieces.margin,
+                        known, total, ask)
+            asked = np.flatnonzero(ask >= 0)
+            if asked.size == 0:
                 break
-            lines = shapely.linestrings(np.stack([points[ask], P[order[ask, first[ask]]]], 1))
-            status[ask, first[ask]] = np.where(shapely.intersects(lines, self.expanded),
-                                               TOUCHING, CLEAR)
-        total = np.where(status[rows, first] == CLEAR, bound[rows, order[rows, first]], np.inf)
+            lines = shapely.linestrings(np.stack([points[asked], P[ask[asked]]], axis=1))
+            known[asked, ask[asked]] = np.where(shapely.intersects(lines, self.expanded),
+                                                TOUCHING, CLEAR)
         return np.maximum(total - self.goal_tolerance / self.U, 0.0)
 
     @cached_property
