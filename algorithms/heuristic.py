@@ -282,11 +282,16 @@ class Heuristic:
     cw: float = 1.0
 
     @cached_property
-    def expanded(self) -> shapely.Geometry:
-        """The obstacles grown by half the hull width, slightly shrunk for visibility tests
-        (a segment touching an expanded corner stays visible)."""
+    def grown(self) -> shapely.Geometry:
+        """The obstacles grown by half the hull width: the visibility graph's corners."""
         grown = [p.buffer(self.half_width, quad_segs=2) for p in self.obstacles.polygons]
-        geom = shapely.union_all(grown).buffer(-1e-7) if grown else Polygon()
+        return shapely.union_all(grown) if grown else Polygon()
+
+    @cached_property
+    def expanded(self) -> shapely.Geometry:
+        """``grown`` slightly shrunk, for the visibility tests: a segment that ends on a
+        grown corner or runs along a grown edge stays visible."""
+        geom = self.grown.buffer(-1e-7) if not self.grown.is_empty else Polygon()
         shapely.prepare(geom)
         return geom
 
@@ -296,9 +301,14 @@ class Heuristic:
 
     @cached_property
     def nodes(self) -> np.ndarray:
-        """Expanded corners, then waypoints, then the goal (last)."""
-        corners = [np.asarray(g.exterior.coords)[:-1]
-                   for g in shapely.get_parts(self.expanded)] if not self.expanded.is_empty else []
+        """Grown corners (of every ring: a hole in the grown obstacles is free water), then
+        waypoints, then the goal (last). Taken from ``grown``, not from the shrunk
+        ``expanded``: a corner on the shrunk boundary is touched by every segment to it, so
+        no corner was ever visible and h ran through the waypoints alone, which sit farther
+        out than the grown corners (h above the cost of a real plan)."""
+        corners = [np.asarray(ring.coords)[:-1]
+                   for g in shapely.get_parts(self.grown)
+                   for ring in (g.exterior, *g.interiors)] if not self.grown.is_empty else []
         parts = [*corners, self.waypoints, np.array([self.goal])]
         return np.concatenate([np.asarray(p, dtype=float).reshape(-1, 2) for p in parts])
 

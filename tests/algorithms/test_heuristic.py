@@ -113,3 +113,22 @@ def test_without_obstacles_h_is_the_straight_line_to_the_goal():
     points = np.array([[0.0, 0.0], [4.0, 1.2], [-3.0, 2.0]])
     want = np.maximum(np.hypot(*(points - [4.0, 1.0]).T) / 0.15 - 0.5 / 0.15, 0.0)
     assert h(points) == pytest.approx(want, rel=1e-12)
+
+
+def test_h_runs_round_the_grown_corners_not_the_waypoints():
+    # A 2 m block between start and goal: the shortest way round for a 0.25 m hull passes
+    # the block's corners grown by 0.125 m; the waypoints sit 0.375 m off them, so an h
+    # through the waypoints alone (a corner node is never visible when it lies on the
+    # shrunk boundary) is above the cost of a real route.
+    from algorithms.heuristic import Heuristic, corner_waypoints
+    from algorithms.obstacles import ObstacleMap
+
+    block = ObstacleMap((Polygon([(-1, -1), (1, -1), (1, 1), (-1, 1)]),))
+    h = Heuristic(block, 0.125, corner_waypoints(block, 0.375, 0.25), (3.0, 0.0), 0.0, 1.0)
+    # the true shortest route round the block grown by a round 0.125 m: tangent from the
+    # start to the corner circle at (-1, 1), arc to its top, across, and back down alike
+    d, r = np.hypot(2.0, 1.0), 0.125
+    tangent_at = np.arctan2(-1.0, -2.0) + 2 * np.pi - np.arccos(r / d)
+    shortest = 2 * (np.sqrt(d**2 - r**2) + r * (tangent_at - np.pi / 2)) + 2.0
+    via_waypoints = np.hypot(1.625, 1.375) * 2 + 2.75
+    assert shortest - 0.01 < float(h(np.array([[-3.0, 0.0]]))[0]) <= shortest < via_waypoints
