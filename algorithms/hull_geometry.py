@@ -190,28 +190,31 @@ def hull_nearest(corners: np.ndarray, edges: np.ndarray, starts: np.ndarray,
 
 
 @njit(cache=True)
-def hulls_touch(corners: np.ndarray, edges: np.ndarray, starts: np.ndarray,
-                bbox: np.ndarray) -> np.ndarray:
-    """Whether each hull (corners (n, 4, 2)) touches or overlaps any obstacle: the
-    nominal collision check of every candidate maneuver (``ObstacleMap.hulls_hit``).
-    Obstacles whose bounding box misses the hull's are skipped."""
-    n, k = corners.shape[0], len(starts) - 1
-    out = np.zeros(n, dtype=np.bool_)
+def hull_touches(corners: np.ndarray, edges: np.ndarray, starts: np.ndarray,
+                 bbox: np.ndarray) -> bool:
+    """Whether the hull (corners (4, 2)) touches or overlaps any obstacle; obstacles whose
+    bounding box misses the hull's are skipped."""
+    xmin, xmax = corners[:, 0].min(), corners[:, 0].max()
+    ymin, ymax = corners[:, 1].min(), corners[:, 1].max()
     dist = np.empty(1)
     p = np.empty((1, 2))
     q = np.empty((1, 2))
     one = np.zeros(2, dtype=np.int64)
-    for h in range(n):
-        c = corners[h]
-        xmin, xmax = c[:, 0].min(), c[:, 0].max()
-        ymin, ymax = c[:, 1].min(), c[:, 1].max()
-        for i in range(k):
-            if (bbox[i, 0] > xmax or bbox[i, 2] < xmin or bbox[i, 1] > ymax
-                    or bbox[i, 3] < ymin):
-                continue
-            one[1] = starts[i + 1] - starts[i]
-            hull_nearest(c, edges[starts[i]:starts[i + 1]], one, dist, p, q)
-            if dist[0] == 0.0:
-                out[h] = True
-                break
+    for i in range(len(starts) - 1):
+        if bbox[i, 0] > xmax or bbox[i, 2] < xmin or bbox[i, 1] > ymax or bbox[i, 3] < ymin:
+            continue
+        one[1] = starts[i + 1] - starts[i]
+        hull_nearest(corners, edges[starts[i]:starts[i + 1]], one, dist, p, q)
+        if dist[0] == 0.0:
+            return True
+    return False
+
+
+@njit(cache=True)
+def hulls_touch(corners: np.ndarray, edges: np.ndarray, starts: np.ndarray,
+                bbox: np.ndarray) -> np.ndarray:
+    """``hull_touches`` for each hull of corners (n, 4, 2): the nominal collision check."""
+    out = np.zeros(corners.shape[0], dtype=np.bool_)
+    for h in range(corners.shape[0]):
+        out[h] = hull_touches(corners[h], edges, starts, bbox)
     return out

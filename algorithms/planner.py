@@ -36,7 +36,8 @@ from algorithms.error_stats import (
     predict,
     reference_pose,
 )
-from algorithms.heuristic import ConvexPieces, Heuristic, corner_waypoints
+from algorithms.heuristic import Heuristic, corner_waypoints
+from algorithms.hull_geometry import hull_touches
 from algorithms.maneuvers import (
     POSITION_FEEDBACK,
     TRIM_GRID,
@@ -186,7 +187,6 @@ class _Search:
     trim_letters: list[str] = field(init=False)
     trim_steps: np.ndarray = field(init=False)
     trim_nus: dict[str, tuple[float, ...]] = field(init=False)
-    obstacle_pieces: ConvexPieces = field(init=False)
     hull_corners: np.ndarray = field(init=False)
 
     def __post_init__(self) -> None:
@@ -210,7 +210,6 @@ class _Search:
         self.trim_steps = np.array([displacement(trim.nu, p.trim_duration)
                                     for trim in self.trims.values()])
         self.trim_nus = {letter: tuple(trim.nu.tolist()) for letter, trim in self.trims.items()}
-        self.obstacle_pieces = ConvexPieces(self.obstacles.union)
         self.hull_corners = p.footprint.corners(np.zeros(3))[0]  # in the hull's own frame
 
     def candidates(self, node: _Node) -> tuple[list[str | Approach], np.ndarray, np.ndarray]:
@@ -261,21 +260,14 @@ class _Search:
 
     def nominal_path(self, ms: tuple[Maneuver, ...]) -> np.ndarray | None:
         """Reference positions (n, 2) along maneuvers ms every CHECK_STEP_S, or None where
-        the hull touches an obstacle on them. ``_sweep`` decides each hull against the
-        obstacles' convex pieces; shapely only the hulls it leaves unsure."""
-        pieces, paths, unsure = self.obstacle_pieces, [], []
+        the hull touches an obstacle on them (``_sweep``)."""
+        e, paths = self.obstacles.edges, []
         for m in ms:
-            n = max(2, math.ceil(m.duration / CHECK_STEP_S) + 1)
-            path, corners, sure = np.empty((n, 2)), np.empty((n, 4, 2)), np.empty(n, bool)
-            if _sweep(m.start, m.nu_r, float(m.duration), self.hull_corners, pieces.ring,
-                      pieces.count, pieces.normal, pieces.convex, pieces.margin, path,
-                      corners, sure):
+            path = np.empty((max(2, math.ceil(m.duration / CHECK_STEP_S) + 1), 2))
+            if _sweep(m.start, m.nu_r, float(m.duration), self.hull_corners, e.edges,
+                      e.starts, e.bbox, path):
                 return None
             paths.append(path)
-            unsure.append(corners[~sure])
-        unsure = np.concatenate(unsure)
-        if len(unsure) and self.obstacles.hulls_hit(unsure).any():
-            return None
         return np.concatenate(paths)
 
     def evaluate(self, parent_id: int, parent: _Node, ms: tuple[Maneuver, ...],
@@ -328,25 +320,19 @@ class _Search:
 
 @njit(cache=True)
 def _sweep(pose: np.ndarray, nu: np.ndarray, duration: float, hull: np.ndarray,
-           ring: np.ndarray, count: np.ndarray, normal: np.ndarray, convex: np.ndarray,
-           margin: float, path: np.ndarray, corners: np.ndarray, sure: np.ndarray) -> bool:
+           edges: np.ndarray, starts: np.ndarray, bbox: np.ndarray, path: np.ndarray
+           ) -> bool:
     """The hull every CHECK_STEP_S along a maneuver from ``pose`` held at ``nu`` for
-    ``duration`` (3.20) against convex pieces (``heuristic.ConvexPieces``): True as soon as
-    one certainly touches a convex piece; else path (n, 2) and corners (n, 4, 2) are the
-    reference positions and hull corners, to the bit those of ``motion_group`` at
-    ``np.linspace(0, duration, n)``, ``Footprint.corners`` and the move to the pose, and
-    ``sure`` marks the hulls certainly clear of every piece.
-
-    Separating axes: a convex hull and piece are apart exactly when their projections on
-    an edge normal of either are; the widest gap (negative: the least overlap) decides
-    with the pieces' margin.
+    ``duration`` (3.20) against the obstacles: True as soon as one touches
+    (``hull_geometry.hull_touches``); else path (n, 2) holds the reference positions, to
+    the bit those of ``motion_group`` at ``np.linspace(0, duration, n)`` moved to the pose.
     """
     n = len(path)
     u, v, r = nu[0], nu[1], nu[2]
     X, Y, psi = pose[0], pose[1], pose[2]
     c0, s0 = math.cos(psi), math.sin(psi)
     step = duration / (n - 1)
-    axes = np.empty((4, 2))
+    corners = np.empty((4, 2))
     for i in range(n):
         if i == n - 1:
             t = duration
@@ -366,35 +352,10 @@ def _sweep(pose: np.ndarray, nu: np.ndarray, duration: float, hull: np.ndarray,
         for j in range(4):
             lx = dx + (hull[j, 0] * c - hull[j, 1] * s)
             ly = dy + (hull[j, 0] * s + hull[j, 1] * c)
-            corners[i, j, 0] = X + c0 * lx - s0 * ly
-            corners[i, j, 1] = Y + s0 * lx + c0 * ly
-        for j in range(4):
-            ex = corners[i, (j + 1) % 4, 0] - corners[i, j, 0]
-            ey = corners[i, (j + 1) % 4, 1] - corners[i, j, 1]
-            length = math.hypot(ex, ey)
-            axes[j, 0], axes[j, 1] = ey / length, -ex / length
-        sure[i] = True
-        for k in range(len(count)):
-            gap = -math.inf
-            for e in range(count[k] + 4):  # the piece's edge normals, then the hull's
-                if e < count[k]:
-                    ax, ay = normal[k, e, 0], normal[k, e, 1]
-                else:
-                    ax, ay = axes[e - count[k], 0], axes[e - count[k], 1]
-                lo_h, hi_h, lo_p, hi_p = math.inf, -math.inf, math.inf, -math.inf
-                for j in range(4):
-                    x = ax * corners[i, j, 0] + ay * corners[i, j, 1]
-                    lo_h, hi_h = min(lo_h, x), max(hi_h, x)
-                for q in range(count[k]):
-                    x = ax * ring[k, q, 0] + ay * ring[k, q, 1]
-                    lo_p, hi_p = min(lo_p, x), max(hi_p, x)
-                gap = max(gap, lo_h - hi_p, lo_p - hi_h)
-                if gap > margin:
-                    break  # apart
-            if gap < -margin and convex[k]:
-                return True
-            if gap <= margin:
-                sure[i] = False
+            corners[j, 0] = X + c0 * lx - s0 * ly
+            corners[j, 1] = Y + s0 * lx + c0 * ly
+        if hull_touches(corners, edges, starts, bbox):
+            return True
     return False
 
 

@@ -7,6 +7,7 @@ import pickle
 
 import numpy as np
 import pytest
+import shapely
 from shapely.geometry import Polygon
 
 from algorithms.collision import plan_collision_probability
@@ -70,7 +71,7 @@ def test_sweep_samples_hulls_as_motion_group_and_footprint_do_and_agrees_with_sh
     # the compiled sweep against the numpy sampling it replaces, to the bit, and its
     # verdicts against shapely, for random maneuvers around and through the block
     search = _Search(_problem(), False)
-    pieces, fp, block = search.obstacle_pieces, Footprint(), ObstacleMap((BLOCK,))
+    fp, e = Footprint(), ObstacleMap((BLOCK,)).edges
     rng = np.random.default_rng(4)
     verdicts = set()
     for k in range(400):
@@ -84,26 +85,22 @@ def test_sweep_samples_hulls_as_motion_group_and_footprint_do_and_agrees_with_sh
         c, s = math.cos(start[2]), math.sin(start[2])
         want = np.stack([start[0] + c * local[..., 0] - s * local[..., 1],
                          start[1] + s * local[..., 0] + c * local[..., 1]], axis=-1)
-        hits = block.hulls_hit(want[:, 1:])
-        path, corners, sure = np.empty((n, 2)), np.empty((n, 4, 2)), np.empty(n, bool)
-        if _sweep(start, trim.nu, duration, search.hull_corners, pieces.ring, pieces.count,
-                  pieces.normal, pieces.convex, pieces.margin, path, corners, sure):
-            assert hits.any()
-            verdicts.add("touching")
-        else:
-            assert np.array_equal(path, want[:, 0]) and np.array_equal(corners, want[:, 1:])
-            assert not hits[sure].any()
-            verdicts.add("clear" if sure.all() else "unsure")
+        hits = shapely.intersects(shapely.polygons(want[:, 1:]), BLOCK)
+        path = np.empty((n, 2))
+        touching = _sweep(start, trim.nu, duration, search.hull_corners, e.edges, e.starts,
+                          e.bbox, path)
+        assert touching == hits.any()
+        if not touching:
+            assert np.array_equal(path, want[:, 0])
+        verdicts.add(touching)
         m = Maneuver(letter, trim.nu, trim.tau, duration, start)
         assert (search.nominal_path((m,)) is None) == hits.any()
-    assert verdicts >= {"touching", "clear"}
-    # a hull whose bow lies on the block's edge is left to shapely, which finds the touch
+    assert verdicts == {True, False}
+    # a hull whose bow lies on the block's edge touches it
     b = search.trims["b"]
     graze = np.array([1.5 - 0.5 * fp.length, 0.0, 0.0])
-    path, corners, sure = np.empty((2, 2)), np.empty((2, 4, 2)), np.empty(2, bool)
-    assert not _sweep(graze, b.nu, 0.0, search.hull_corners, pieces.ring, pieces.count,
-                      pieces.normal, pieces.convex, pieces.margin, path, corners, sure)
-    assert not sure.any()
+    assert _sweep(graze, b.nu, 0.0, search.hull_corners, e.edges, e.starts, e.bbox,
+                  np.empty((2, 2)))
     assert search.nominal_path((Maneuver("b", b.nu, b.tau, 0.0, graze),)) is None
 
 
