@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from algorithms.execution import ARM_WINDOW_S, TIMEOUT_S
+from algorithms.maneuvers import displacement
 
 ALONG, CROSS, HEADING = 3, 4, 5
 RK4_STEP = 0.1
@@ -127,14 +128,7 @@ def flow_cov(S: np.ndarray, A: np.ndarray, W: np.ndarray, h: float, noise: bool
 def reference_pose(start: np.ndarray, nu_r: np.ndarray, tau: float
                    ) -> tuple[float, float, float]:
     """Reference pose at maneuver time tau (3.20, 3.21)."""
-    u, v, r = nu_r[0], nu_r[1], nu_r[2]
-    rt = r * tau
-    if abs(r) < 1e-12:
-        dx, dy = u * tau, v * tau
-    else:
-        sr, cr = math.sin(rt), math.cos(rt)
-        dx = (u * sr + v * (cr - 1.0)) / r
-        dy = (u * (1.0 - cr) + v * sr) / r
+    dx, dy, rt = displacement(nu_r, tau)
     c, s = math.cos(start[2]), math.sin(start[2])
     return start[0] + c * dx - s * dy, start[1] + s * dx + c * dy, start[2] + rt
 

@@ -374,9 +374,11 @@ def _leg_time(pose: np.ndarray | tuple, wx: float, wy: float, trim_b: Trim) -> f
     return ahead / trim_b.nu[0]
 
 
+@njit(cache=True)
 def displacement(nu: np.ndarray, t: float) -> tuple[float, float, float]:
-    """``motion_group(nu, t)`` for one scalar t, in plain floats (3.20)."""
-    u, v, r = map(float, nu)
+    """``motion_group(nu, t)`` for one scalar t, in plain floats (3.20); compiled, for the
+    compiled sweeps and flows as much as for Python."""
+    u, v, r = nu[0], nu[1], nu[2]
     rt = r * t
     if abs(r) < 1e-12:
         return u * t, v * t, rt
@@ -506,11 +508,5 @@ def _after(X: float, Y: float, psi: float, c: float, s: float, nu: np.ndarray, t
            ) -> tuple[float, float, float]:
     """``compose((X, Y, psi), motion_group(nu, t))`` for one scalar t, with c, s the cosine
     and sine of psi: the operations of ``displacement``."""
-    u, v, r = nu[0], nu[1], nu[2]
-    rt = r * t
-    if abs(r) < 1e-12:
-        dx, dy = u * t, v * t
-    else:
-        sr, cr = math.sin(rt), math.cos(rt)
-        dx, dy = (u * sr + v * (cr - 1.0)) / r, (u * (1.0 - cr) + v * sr) / r
+    dx, dy, rt = displacement(nu, t)
     return X + c * dx - s * dy, Y + s * dx + c * dy, psi + rt

@@ -328,7 +328,6 @@ def _sweep(pose: np.ndarray, nu: np.ndarray, duration: float, hull: np.ndarray,
     the bit those of ``motion_group`` at ``np.linspace(0, duration, n)`` moved to the pose.
     """
     n = len(path)
-    u, v, r = nu[0], nu[1], nu[2]
     X, Y, psi = pose[0], pose[1], pose[2]
     c0, s0 = math.cos(psi), math.sin(psi)
     step = duration / (n - 1)
@@ -340,12 +339,7 @@ def _sweep(pose: np.ndarray, nu: np.ndarray, duration: float, hull: np.ndarray,
             t = i / (n - 1) * duration
         else:
             t = i * step
-        rt = r * t
-        if abs(r) < 1e-12:
-            dx, dy = u * t, v * t
-        else:
-            dx = (u * math.sin(rt) + v * (math.cos(rt) - 1.0)) / r
-            dy = (u * (1.0 - math.cos(rt)) + v * math.sin(rt)) / r
+        dx, dy, rt = displacement(nu, t)
         c, s = math.cos(rt), math.sin(rt)
         path[i, 0] = X + c0 * dx - s0 * dy
         path[i, 1] = Y + s0 * dx + c0 * dy
