@@ -7,11 +7,22 @@ clearances, and prints the predicted Phit with the gate spacing of (3.142) and w
 sparser gates, beside the measured rate of the nonlinear plant (with and without its
 quadratic drag) and its 95% interval. What it showed (3,000 runs): the ratio grows as the
 wall recedes, 1.4x at 24% measured, 1.7x at 12.5%, 2.4x at 5.5% (without the plant's
-drag 1.35-2.05x), and five times sparser gates still predict 1.3x at 12.5%. As far as
-these numbers tell, two things: the hull corner's predicted tail is fatter than the
-plant's (at one instant in the gap, 2.65% predicted beyond the wall against 2.17%
-sampled, with mean and sd within 2%: its heading swing is linearised, sin psi < psi), and
-at the (3.142) spacing the gates count the slow corner output's excursions more than once.
+drag 1.35-2.05x), and five times sparser gates still predict 1.3x at 12.5%.
+
+A one-off run with the kernel instrumented (not in this script) recorded each gate's
+constraint rows and limits and tested the Monte Carlo's sampled errors against exactly
+those linearised constraints at exactly those instants (4,000 runs, seed 4):
+
+    wall at Y    gates (Alg. 7)   MC, gates' own events   MC, hull contact   Alg. 6 on the row
+    -0.55        33.1%            26.3%                   24.9%              29.4%
+    -0.60        21.8%            13.7%                   12.6%              17.7%
+    -0.65        13.1%             6.6%                    4.7%               9.6%
+
+So the linearised geometry and the gate instants are not the problem: the runs that
+cross a gate's own line are about as many as the runs that touch. The gates' probability
+calculus over-counts its own events, by 1.3-2x, more as the risk gets smaller; the
+continuous-time absorption of Algorithm 6 applied to the dominant row (the stern corner
+swinging with the heading error) over-counts too, but less.
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/wall_gates.py [RUNS]
 """
