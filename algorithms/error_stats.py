@@ -19,6 +19,7 @@ cross-track error that an early or late switch on a turn creates.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -91,24 +92,21 @@ class ManeuverDynamics:
 
     def cached_step(self, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``step(h)``, computed once per step length (to 1e-12 s)."""
-        try:
-            return self.cache["step", h]
-        except KeyError:
-            key = ("step", round(h, 12))
-            if key not in self.cache:
-                self.cache[key] = self.step(h)
-            self.cache["step", h] = out = self.cache[key]
-            return out
+        return self._cached("step", h, self.step)
 
     def cached_integrator(self, h: float) -> tuple[np.ndarray, np.ndarray]:
         """``integrator(h)``, computed once per step length (to 1e-12 s)."""
+        return self._cached("int", h, self.integrator)
+
+    def _cached(self, kind: str, h: float, make: Callable[[float], tuple]) -> tuple:
+        """make(h), kept under (kind, h) and under h rounded to 1e-12 s."""
         try:
-            return self.cache["int", h]
+            return self.cache[kind, h]
         except KeyError:
-            key = ("int", round(h, 12))
+            key = (kind, round(h, 12))
             if key not in self.cache:
-                self.cache[key] = self.integrator(h)
-            self.cache["int", h] = out = self.cache[key]
+                self.cache[key] = make(h)
+            self.cache[kind, h] = out = self.cache[key]
             return out
 
     def mean_propagator(self, h: float) -> np.ndarray:
