@@ -6,8 +6,10 @@ skipped). Each period it predicts the estimator's latest fused estimate (topic
 ``estimate``) to the tick time with the model in force and the thrust applied, and
 publishes that on ``state`` stamped with the tick: ``state`` is the control-rate state
 (nothing is published on it before the first estimate). It reads the RC and the sensors'
-ages, lets ``daemon.modes`` decide the mode (its uncertainty failsafe on the fused
-estimate's standard deviations, as the estimator left them), and then:
+ages (judged at most one period after the previous tick, so a stall of the loop itself is
+not blamed on the sensors whose bytes wait unread), lets ``daemon.modes`` decide the mode
+(its uncertainty failsafe on the fused estimate's standard deviations, as the estimator left
+them), and then:
 
 * MANUAL: throttle and azimuth from the sticks;
 * HOLD: zero throttle, azimuth held;
@@ -153,8 +155,12 @@ class ControlLoop:
     def tick(self, now: int) -> None:
         """One control period at time ``now`` (ns)."""
         self.ticks += 1
-        dt = self.period_ns / 1e9 if self._last_tick_ns is None else (
-            now - self._last_tick_ns) / 1e9
+        last = self._last_tick_ns
+        dt = self.period_ns / 1e9 if last is None else (now - last) / 1e9
+        # Sensor ages are judged at most one period after the previous tick: after a stall
+        # of this loop the devices' bytes still wait unread, and the next tick, with the
+        # drivers caught up, judges them at its own time.
+        judged = now if last is None else min(now, last + self.period_ns)
         self._last_tick_ns = now
         was_auto = self.modes.mode is Mode.AUTO
         self._drain()
@@ -163,7 +169,7 @@ class ControlLoop:
             self.modes.positioning_stale_s = self.params["FS_POS_TMO"]
         rc = self.bus["rc"].latest
         estimate = self._estimate(now)
-        decision = self.modes.update(now, rc.value if rc else None, self._health(now))
+        decision = self.modes.update(now, rc.value if rc else None, self._health(judged))
         replan, self._replan = self._replan and decision.mode is Mode.AUTO, False
         if replan and self.execution is not None:
             self._end_mission(now, estimate, reason="replaced by a new plan")

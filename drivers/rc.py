@@ -522,11 +522,16 @@ class RcReceiver:
 
     async def _watch_silence(self) -> None:
         timeout_ns = int(self._config.timeout_s * 1e9)
+        checked = self._clock()
         while True:
             await asyncio.sleep(self._config.timeout_s / 2)
             now = self._clock()
+            # judged at most half a timeout after the previous check: if this process
+            # stalled, the frames sent meanwhile still wait unread, and the next check
+            # judges with them read
+            judged, checked = min(now, checked + timeout_ns // 2), now
             last = self.health.last_good_ns
-            silent = last is None or now - last > timeout_ns
+            silent = last is None or judged - last > timeout_ns
             if silent and self.state.loss in (None, RcLoss.TIMEOUT, RcLoss.NO_SIGNAL):
                 loss = RcLoss.NO_SIGNAL if last is None else RcLoss.TIMEOUT
                 detail = "" if last is None else f"last good frame {(now - last) / 1e9:.2f} s ago"

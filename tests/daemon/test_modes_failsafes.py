@@ -8,6 +8,7 @@ import math
 import multiprocessing
 import os
 import signal
+import time
 from pathlib import Path
 
 import numpy as np
@@ -238,3 +239,22 @@ def test_no_rc_at_start_up_is_a_warning_but_losing_it_is_critical():
     modes.update(1, RcInput(1, True, switch="LOW"), health)
     lost = modes.update(2, RcInput(2, False, reason="receiver failsafe flag"), health)
     assert (Severity.CRITICAL, "failsafe rc_lost: receiver failsafe flag -> HOLD") in lost.events
+
+
+@pytest.mark.asyncio
+async def test_a_stalled_loop_does_not_blame_its_sensors(tmp_path):
+    """The daemon's own event loop blocked for 1.6 s (simulated) while it flies: longer than
+    the compass (1 s) and RC (0.25 s) timeouts, but the devices kept sending and the bytes
+    wait in the ptys. No sensor failsafe fires and the plan goes on."""
+    async with sitl_daemon(SCENARIO, tmp_path, speed=SPEED) as (world, bus):
+        await wait_for(lambda: bus["state"].latest is not None, world.clock, 30.0, "estimate")
+        await arm(world, bus)
+        events = bus["events"].subscribe(512)
+        await _auto_and_executing(world, bus)
+        await world.clock.sleep(1.0)
+        time.sleep(1.6 / SPEED)  # the whole process stalls, as under a CPU hog
+        await world.clock.sleep(1.5)
+        texts = await _events(bus, events)
+        assert not any("failsafe" in t for t in texts), texts
+        assert _mode(bus).mode is Mode.AUTO
+        assert abs(world.pwm.inputs().throttle) > 0.05
