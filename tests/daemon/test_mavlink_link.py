@@ -9,6 +9,7 @@ import asyncio
 import json
 import math
 
+import numpy as np
 import pytest
 from mavlink_gcs import Gcs, free_udp_port, vehicle
 from pymavlink.dialects.v20 import common as mavlink
@@ -241,9 +242,12 @@ async def test_commands_are_acknowledged_and_planning_reports_progress() -> None
             ack = await gcs.recv("COMMAND_ACK")
             assert ack.result == mavlink.MAV_RESULT_ACCEPTED
             await gcs.collect(0.3)
-            seen = await gcs.collect(2.0)
-            attitudes = sum(m.get_type() == "ATTITUDE" for m in seen)
-            assert 3 <= attitudes <= 5  # 2 Hz, was 10 Hz
+            seen = await gcs.collect(2.6)
+            # the rate from the boat's own stamps, not from this collector's window (a
+            # loaded machine delays or bunches deliveries, not the stream's schedule)
+            stamps = [m.time_boot_ms for m in seen if m.get_type() == "ATTITUDE"]
+            assert len(stamps) >= 3, stamps
+            assert 400 <= np.median(np.diff(stamps)) <= 600, stamps  # 2 Hz, was 10 Hz
             gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
                                       mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
             version = await gcs.recv("AUTOPILOT_VERSION")
