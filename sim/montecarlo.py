@@ -10,6 +10,7 @@ run that ends a maneuver early or late is compared at the same place in the plan
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -48,12 +49,18 @@ class MonteCarloResult:
         return self.e0.shape[0]
 
     def mean(self) -> np.ndarray:
-        """Sample mean of e0 at each sample point, (n_samples, 6)."""
-        return np.nanmean(self.e0, axis=0)
+        """Sample mean of e0 at each sample point, (n_samples, 6); NaN where no run has
+        the sample (all had switched before it)."""
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # the all-NaN samples
+            return np.nanmean(self.e0, axis=0)
 
     def std(self) -> np.ndarray:
-        """Sample standard deviation of e0 at each sample point, (n_samples, 6)."""
-        return np.nanstd(self.e0, axis=0, ddof=1)
+        """Sample standard deviation of e0 at each sample point, (n_samples, 6); NaN where
+        fewer than two runs have the sample."""
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # the under-two-run samples
+            return np.nanstd(self.e0, axis=0, ddof=1)
 
 
 def run_plan(
