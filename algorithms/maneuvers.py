@@ -412,10 +412,10 @@ class Approach(NamedTuple):
 def approaches(start: np.ndarray, waypoints: np.ndarray, trims: dict[str, Trim]
                ) -> list[Approach | None]:
     """The approach of ``build_plan`` to each waypoint (n, 2) from one start pose, None where
-    it raises PlanError, to the bit: the alignment of 3.4.2 with each turn's centre and
-    radius computed once for all waypoints, the rest compiled (``_approaches``) but for
-    the distances to the turns' centres (``math.hypot``, which the compiled one does not
-    match to the bit), and no Maneuver built."""
+    it raises PlanError (the same maneuvers, to rounding): the alignment of 3.4.2 with
+    each turn's centre and radius computed once for all waypoints, the rest compiled
+    (``_approaches``) but for the distances to the turns' centres (``math.hypot``, whose
+    compiled twin rounds differently and could flip a near-tie), and no Maneuver built."""
     X, Y, psi = map(float, start)
     turns = [_Turn(start, trims[x].nu) for x in AUTO_ALIGN]
     turn = np.array([(t.cx, t.cy, t.k_num, t.ahead, t.psi, t.sign, t.abs_r) for t in turns])

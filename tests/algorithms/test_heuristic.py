@@ -102,7 +102,7 @@ def test_heuristic_equals_the_min_over_nodes_shapely_sees(name):
              + h.cost_to_goal[None, :])
     seen = _shapely_visible(h, points, h.nodes) & np.isfinite(bound)
     want = np.maximum(np.where(seen, bound, np.inf).min(axis=1) - h.goal_tolerance / h.U, 0.0)
-    assert np.array_equal(h(points), want)
+    np.testing.assert_allclose(h(points), want, rtol=1e-12, atol=0)
 
 
 def test_without_obstacles_h_is_the_straight_line_to_the_goal():

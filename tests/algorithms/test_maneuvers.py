@@ -123,7 +123,8 @@ def test_auto_alignment_chooses_the_quicker_forward_turn(trims):
 
 def test_approaches_equal_build_plan_for_every_waypoint(trims):
     # the planner's waypoint children (approaches, compiled) against one build_plan per
-    # waypoint, to the bit, from random poses, with waypoints far, near, on the pose,
+    # waypoint, to rounding (the compiled and numpy trigonometry may differ in the last
+    # bit on some CPUs), from random poses, with waypoints far, near, on the pose,
     # behind and straight ahead
     rng = np.random.default_rng(7)
     seen = set()
@@ -144,11 +145,13 @@ def test_approaches_equal_build_plan_for_every_waypoint(trims):
             assert [m.letter for m in ms] == [m.letter for m in want]
             seen.add(ms[0].letter)
             for m, w in zip(ms, want, strict=True):
-                assert m.duration == w.duration and np.array_equal(m.start, w.start)
+                assert m.duration == pytest.approx(w.duration, rel=1e-12, abs=1e-12)
+                np.testing.assert_allclose(m.start, w.start, rtol=0, atol=1e-12)
                 assert (m.align, m.waypoint) == (w.align, w.waypoint)
             if ms[0].align:
-                assert ms[0].duration == align_time(pose, trims[ms[0].letter].nu, wp)
-            assert np.array_equal(got.end, want[-1].end)
+                assert ms[0].duration == pytest.approx(
+                    align_time(pose, trims[ms[0].letter].nu, wp), rel=1e-12, abs=1e-12)
+            np.testing.assert_allclose(got.end, want[-1].end, rtol=0, atol=1e-12)
     assert seen >= {None, "a", "c", "w"}
 
 

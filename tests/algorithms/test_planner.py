@@ -68,7 +68,7 @@ def test_nominal_path_follows_the_reference_and_rejects_a_hull_in_the_block():
 
 
 def test_sweep_samples_hulls_as_motion_group_and_footprint_do_and_agrees_with_shapely():
-    # the compiled sweep against the numpy sampling it replaces, to the bit, and its
+    # the compiled sweep against the numpy sampling it replaces, to rounding, and its
     # verdicts against shapely, for random maneuvers around and through the block
     search = _Search(_problem(), False)
     fp, e = Footprint(), ObstacleMap((BLOCK,)).edges
@@ -91,7 +91,7 @@ def test_sweep_samples_hulls_as_motion_group_and_footprint_do_and_agrees_with_sh
                           e.bbox, path)
         assert touching == hits.any()
         if not touching:
-            assert np.array_equal(path, want[:, 0])
+            np.testing.assert_allclose(path, want[:, 0], rtol=0, atol=1e-12)
         verdicts.add(touching)
         m = Maneuver(letter, trim.nu, trim.tau, duration, start)
         assert (search.nominal_path((m,)) is None) == hits.any()
