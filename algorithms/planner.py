@@ -51,6 +51,7 @@ from algorithms.maneuvers import (
 )
 from algorithms.model import VesselModel
 from algorithms.obstacles import Footprint, ObstacleMap
+from algorithms.saturation import Saturation, predicted_saturation
 from algorithms.scenario import Scenario
 
 NO_PLAN_REASONS = frozenset({"start_in_obstacle", "goal_in_obstacle", "unreachable",
@@ -149,6 +150,8 @@ class PlanResult:
     tree: tuple[np.ndarray, ...]
     waypoints: np.ndarray
     time_only: bool
+    saturation: Saturation
+    """The chosen plan's mean command against the vessel's thrust limit."""
 
 
 @dataclass
@@ -475,6 +478,7 @@ def _result(search: _Search, nodes: list[_Node], i: int, iterations: int,
     else:
         p_hit = float(-math.expm1(node.log_clear))
     prediction = predict(chosen, p.vessel, controllers=controllers)
+    saturation = predicted_saturation(prediction, controllers, p.vessel.limits.thrust_max)
     return PlanResult(
         plan=chosen,
         duration=chosen.duration,
@@ -486,6 +490,7 @@ def _result(search: _Search, nodes: list[_Node], i: int, iterations: int,
         tree=tuple(tree),
         waypoints=search.heuristic.waypoints,
         time_only=search.time_only,
+        saturation=saturation,
     )
 
 

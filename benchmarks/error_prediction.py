@@ -3,8 +3,11 @@
 For each validation scenario: the prediction (relinearised at the mean, and the thesis's
 single linearisation for comparison) beside a RUNS-run Monte Carlo of the true plant,
 the worst disagreement of each error component, and the speed ratio measured in this
-process. Then the same plan on the vessel's real actuator (thrust limit, 95 deg/s servo),
-which the predictions do not model.
+process. Then the commands above the vessel's thrust limit: the fraction of the plan's
+time the predicted command distribution puts above it (``algorithms.saturation``, at the
+planner's 0.5 s samples and at 0.1 s) against a Monte Carlo that counts them without
+applying the limit; and the same plan on the vessel's real actuator (thrust limit,
+95 deg/s servo), which the predictions do not model, where saturation feeds on itself.
 
 Sensitivity rows: the plant with twice its quadratic drag (the model error the prediction
 tolerates), without it, and with the controller at 50 Hz instead of the daemon's 10 Hz
@@ -25,6 +28,7 @@ import numpy as np
 from algorithms.error_stats import plan_controllers, predict
 from algorithms.model import load_vessel
 from algorithms.plan_io import format_plan, parse_plan
+from algorithms.saturation import predicted_saturation
 from algorithms.scenario import load_scenario
 from sim.montecarlo import run_plan
 from sim.plant import with_drag
@@ -80,6 +84,14 @@ def main(runs: int) -> None:
         print(f"  prediction {1e3 * t_pred:.1f} ms, {runs}-run Monte Carlo {mc.wall_time_s:.1f} s:"
               f" ratio {mc.wall_time_s / t_pred:,.0f}x")
         real = replace(vessel, limits=load_vessel().limits)
+        limit = real.limits.thrust_max
+        counted = run_plan(plan, ctrls, vessel, runs=min(runs, 2000),
+                           samples=(pred.maneuver, pred.tau), seed=7, count_above=limit)
+        fine = predict(plan, vessel, controllers=ctrls, dt=0.1)
+        print(f"  commands above the thrust limit {limit:g}: predicted "
+              f"{predicted_saturation(pred, ctrls, limit).expected_fraction:.1%} (0.1 s "
+              f"samples {predicted_saturation(fine, ctrls, limit).expected_fraction:.1%}), "
+              f"Monte Carlo {counted.saturated_fraction:.1%}")
         mc_real = run_plan(plan, ctrls, real, runs=min(runs, 2000),
                            samples=(pred.maneuver, pred.tau), seed=7)
         report(pred, mc_real, "real actuator")

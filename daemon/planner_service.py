@@ -72,6 +72,8 @@ class PlanOutcome:
     planner: str = ""
     mean_path: tuple = ()
     cross_track_std: tuple = ()
+    saturation: str = ""
+    """``Saturation.describe()`` if the plan's mean command exceeds the thrust limit."""
     error: str = ""
 
 
@@ -95,6 +97,7 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
         int(result.iterations), "algorithms.planner",
         tuple((float(x), float(y)) for x, y in pred.mean_pose[::step, :2]),
         tuple(float(s) for s in pred.std(CROSS)[::step]),
+        result.saturation.describe() if result.saturation.exceeded else "",
     )
 
 
@@ -251,5 +254,7 @@ class PlannerService:
         self._event(Severity.INFO, f"plan {message.plan} ({plan.duration:.1f} s, Phit "
                     f"{outcome.p_hit:.3f}, cost {outcome.cost:.1f}) by {outcome.planner} "
                     f"in {wall_time_s:.2f} s")
+        if outcome.saturation:
+            self._event(Severity.WARNING, f"plan {message.plan}: {outcome.saturation}")
         self.bus["plan_ready"].publish(
             PlanReady(outcome.request_id, plan, tuple(outcome.controllers), message))

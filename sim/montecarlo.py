@@ -75,6 +75,7 @@ def run_plan(
     control_dt: float = 0.1,
     keep_trajectories: int = 30,
     contact: Callable[[np.ndarray], np.ndarray] | None = None,
+    count_above: float | None = None,
 ) -> MonteCarloResult:
     """Run ``plan`` ``runs`` times on the plant ``truth``; sample e0 at (maneuver, tau) points.
 
@@ -83,6 +84,8 @@ def run_plan(
     ``contact`` (poses (n, 3) -> bool (n,), e.g. ``sim.collisions.hull_contact``) is tested
     every control period on the runs still executing; the time of each run's first contact
     is in ``first_contact`` (inf for none). Runs continue after contact, as in (3.148).
+    ``saturated_fraction`` counts the commands above ``count_above`` (default: the
+    truth's thrust limit, which saturates them; a larger one only counts them).
     """
     start = time.perf_counter()
     sample_k, sample_tau = (np.asarray(x) for x in samples)
@@ -139,7 +142,7 @@ def run_plan(
                     hit = test[contact(state.eta[test])]
                     first_contact[hit] = step * dt
             tau_cmd = np.where(active[:, None], ex.command(state.nu, state.eta), 0.0)
-            lim = truth.limits.thrust_max
+            lim = truth.limits.thrust_max if count_above is None else count_above
             saturated += int(np.sum(np.hypot(tau_cmd[active, 0], tau_cmd[active, 1]) > lim))
             commands += int(active.sum())
         force, limited = plant.thruster(state, tau_cmd)

@@ -40,6 +40,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"{result.iterations} iterations in {result.wall_time_s:.2f} s "
           f"({1e3 * result.wall_time_s / max(result.iterations, 1):.1f} ms per iteration; "
           f"{loaded:.2f} s before it to load the compiled planner)")
+    print(result.saturation.describe())
     if args.json:
         write_json(args.json, plan_to_json(
             result.plan, scenario=scenario.name, p_hit=result.p_hit, cost=result.cost,

@@ -49,12 +49,18 @@ async def test_sitl_mission_seen_by_mavsdk_and_zenoh_and_logged(tmp_path) -> Non
                 assert heading.heading_deg == pytest.approx(math.degrees(-psi) % 360, abs=3.0)
                 assert ned.position.north_m == pytest.approx(X, abs=0.1)
                 assert ned.position.east_m == pytest.approx(-Y, abs=0.1)
+                events = bus["events"].subscribe(1024)
                 summaries = await fly(world, bus, 1)
                 await asyncio.sleep(0.2)
                 fused = bus["estimate"].published
     finally:
         sdk.destroy()
     assert summaries[0].plan is not None
+    texts = []
+    while (event := events.get_nowait()) is not None:
+        texts.append(event.value.text)
+    # a plan from rest on the real actuator: the operator is told it relies on more thrust
+    assert any("exceed the thrust limit 1 " in t for t in texts), texts
     sent = []
     while (item := on_bus.get_nowait()) is not None:
         sent.append(item.value.t_ns)
