@@ -11,6 +11,11 @@ line early does not end; a maneuver that overruns its planned duration by ``TIME
 its own duration, whichever is longer, ends anyway and is counted. (A reversal of turn in
 place, f then d, lags its reference by several seconds: the yaw-rate loop without heading
 feedback has a time constant near 4 s.)
+
+Given the thruster's limit, a run whose command exceeds it has its maneuver clock slowed
+by the ratio limit / |tau|: the reference waits for a saturated vehicle, so that its
+errors do not pile up while it cannot follow (not in the thesis, which has no limits: see
+``benchmarks/saturation_pacing.py``). Below the limit the clock runs at the plan's rate.
 """
 
 from __future__ import annotations
@@ -49,6 +54,8 @@ class PlanExecutor:
     plan: Plan
     controllers: tuple[Controller, ...]
     runs: int
+    thrust_max: float = np.inf
+    """The thruster's limit, above which the last command slows the maneuver clock."""
     k: np.ndarray = field(init=False)
     tau: np.ndarray = field(init=False)
     done: np.ndarray = field(init=False)
@@ -58,10 +65,12 @@ class PlanExecutor:
         self.k = np.zeros(self.runs, dtype=int)
         self.tau = np.zeros(self.runs)
         self.done = np.zeros(self.runs, dtype=bool)
+        self.pace = np.ones(self.runs)
         self._ends = [m.end for m in self.plan.maneuvers]
 
     def command(self, nu: np.ndarray, eta: np.ndarray) -> np.ndarray:
-        """The shared control law (3.40) for every run against its own maneuver's reference."""
+        """The shared control law (3.40) for every run against its own maneuver's reference;
+        sets each run's ``pace``, min(1, thrust_max / |tau|), until the next command."""
         tau_cmd = np.zeros((self.runs, 2))
         for i in np.unique(self.k):
             sel = self.k == i
@@ -69,11 +78,14 @@ class PlanExecutor:
             tau_cmd[sel] = control_law(
                 self.controllers[i], nu[sel], eta[sel], m.reference(self.tau[sel])
             )
+        magnitude = np.hypot(tau_cmd[:, 0], tau_cmd[:, 1])
+        self.pace = np.minimum(1.0, self.thrust_max / np.maximum(magnitude, 1e-300))
         return tau_cmd
 
     def advance(self, dt: float, eta: np.ndarray) -> np.ndarray:
-        """Move time on by dt and apply the termination criteria; returns the switch mask."""
-        self.tau[~self.done] += dt
+        """Move each run's maneuver time on by dt at its pace and apply the termination
+        criteria; returns the switch mask."""
+        self.tau[~self.done] += dt * self.pace[~self.done]
         switched = np.zeros(self.runs, dtype=bool)
         for i in np.unique(self.k[~self.done]):
             sel = np.flatnonzero((self.k == i) & ~self.done)

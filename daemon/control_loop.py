@@ -69,10 +69,10 @@ def empty_learning_data() -> LearningData:
 class Execution:
     """One plan being flown: its executor and the samples of the current maneuver."""
 
-    def __init__(self, ready: PlanReady, every: int) -> None:
+    def __init__(self, ready: PlanReady, every: int, thrust_max: float) -> None:
         self.request_id = ready.request_id
         self.plan = ready.plan
-        self.executor = PlanExecutor(ready.plan, ready.controllers, 1)
+        self.executor = PlanExecutor(ready.plan, ready.controllers, 1, thrust_max)
         self.every = every
         self.rows: list[tuple[float, float, float, float, float, float]] = []
         self.elapsed = 0.0
@@ -207,7 +207,8 @@ class ControlLoop:
                 if name == "model":
                     self.vessel = self.vessel.with_beta(np.array(value.beta))
                 elif name == "plan_ready" and current and self.modes.mode is Mode.AUTO:
-                    self.execution = Execution(value, self.every)
+                    self.execution = Execution(value, self.every,
+                                               float(self.limits.thrust_max))
                     self._event(Severity.INFO, f"executing plan {value.message.plan}")
                 elif name == "plan_failure" and current:
                     self.modes.trip("planner_failure", value.reason)

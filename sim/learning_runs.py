@@ -56,7 +56,7 @@ def sitl_learning_runs(
     sensor = np.random.default_rng(sensor_seed)
     sensor_sd = np.sqrt(np.diag(W_s))
     state = PlantState.at(runs, plan.start, plan.start_nu)
-    ex = PlanExecutor(plan, controllers, runs)
+    ex = PlanExecutor(plan, controllers, runs, truth.limits.thrust_max)
     n_man = len(plan.maneuvers)
     rows: list[list[list[np.ndarray]]] = [[[] for _ in range(n_man)] for _ in range(runs)]
     out: list[list[LearningData | None]] = [[None] * n_man for _ in range(runs)]

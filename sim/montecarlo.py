@@ -76,6 +76,7 @@ def run_plan(
     keep_trajectories: int = 30,
     contact: Callable[[np.ndarray], np.ndarray] | None = None,
     count_above: float | None = None,
+    executor_thrust_max: float | None = None,
 ) -> MonteCarloResult:
     """Run ``plan`` ``runs`` times on the plant ``truth``; sample e0 at (maneuver, tau) points.
 
@@ -85,14 +86,17 @@ def run_plan(
     every control period on the runs still executing; the time of each run's first contact
     is in ``first_contact`` (inf for none). Runs continue after contact, as in (3.148).
     ``saturated_fraction`` counts the commands above ``count_above`` (default: the
-    truth's thrust limit, which saturates them; a larger one only counts them).
+    truth's thrust limit, which saturates them; a larger one only counts them). The
+    executor paces the reference by ``executor_thrust_max`` (default: the truth's limit,
+    as the daemon's executor does by its vessel's; ``inf`` runs it at the plan's rate).
     """
     start = time.perf_counter()
     sample_k, sample_tau = (np.asarray(x) for x in samples)
     n_samples = len(sample_k)
     plant = Plant(truth, np.random.default_rng(seed), dt=dt)
     state = PlantState.at(runs, plan.start, plan.start_nu)
-    ex = PlanExecutor(plan, controllers, runs)
+    pace_limit = truth.limits.thrust_max if executor_thrust_max is None else executor_thrust_max
+    ex = PlanExecutor(plan, controllers, runs, float(pace_limit))
     e0 = np.full((runs, n_samples, 6), np.nan)
     pose = np.full((runs, n_samples, 3), np.nan)
     next_j = np.zeros(runs, dtype=int)

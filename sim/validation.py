@@ -5,8 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import shapely
 
 from algorithms.error_stats import ALONG, CROSS, HEADING, ErrorPrediction
+from algorithms.maneuvers import Plan
 from sim.montecarlo import MonteCarloResult
 
 COMPONENTS = {"along": ALONG, "cross": CROSS, "heading": HEADING}
@@ -62,3 +64,16 @@ def compare(
         float(t[np.argmax(std_ratio)]),
         float(t[np.argmax(mean_gap)]),
     )
+
+
+def path_deviation(mc: MonteCarloResult, plan: Plan, points: int = 2000) -> np.ndarray:
+    """Each kept run's largest distance (m) from the plan's nominal path, the reference
+    positions at ``points`` times, over its trajectory (``MonteCarloResult.trajectories``:
+    keep every run to have them all)."""
+    _, ref_pose, _ = plan.reference(np.linspace(0.0, plan.duration, points))
+    line = shapely.LineString(ref_pose[:, :2])
+    out = np.empty(len(mc.trajectories))
+    for i, track in enumerate(mc.trajectories):
+        xy = track[np.isfinite(track[:, 0]), :2]
+        out[i] = shapely.distance(line, shapely.points(xy)).max()
+    return out
