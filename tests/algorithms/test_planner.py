@@ -168,6 +168,20 @@ def test_narrow_passage_robust_plan_is_longer_and_safer():
         assert np.all(search.heuristic(ends[:, :2]) <= remaining + 1e-9)
 
 
+@pytest.mark.parametrize("name", ["wall_backout", "islands_current", "narrow_passage",
+                                  "channel_turn"])
+def test_dominance_pruning_finds_the_plan_algorithm_8_finds(name):
+    # Keeping only the cheapest node per cell is not in Algorithm 8: a costlier node may
+    # carry less risk ahead. With every node kept the search finds the same plans (and
+    # with cells 4x finer in position and heading, measured by hand, too).
+    sc = load_scenario(f"scenarios/{name}.toml")
+    pruned = plan(PlanningProblem.from_scenario(sc))
+    full = plan(PlanningProblem.from_scenario(sc, dominance_pruning=False))
+    assert format_plan(full.plan) == format_plan(pruned.plan)
+    assert full.cost == pytest.approx(pruned.cost, rel=1e-12)
+    assert full.iterations > pruned.iterations
+
+
 @pytest.mark.parametrize(
     ("kw", "reason"),
     [
