@@ -25,11 +25,14 @@ T = TypeVar("T")
 
 
 class Clock(Protocol):
-    """Monotonic time in nanoseconds and sleeping until an absolute deadline."""
+    """Monotonic time in nanoseconds, sleeping until an absolute deadline on it, and
+    sleeping a number of its seconds."""
 
     def now_ns(self) -> int: ...
 
     async def sleep_until(self, deadline_ns: int) -> None: ...
+
+    async def sleep(self, seconds: float) -> None: ...
 
 
 SPIN_NS = 1_500_000
@@ -55,6 +58,10 @@ class MonotonicClock:
             await asyncio.sleep(delay)
         while time.monotonic_ns() < deadline_ns:
             pass
+
+    async def sleep(self, seconds: float) -> None:
+        """Sleep ``seconds`` on the loop's timers (no spinning: for watchdogs, not deadlines)."""
+        await asyncio.sleep(seconds)
 
 
 @dataclass(frozen=True)

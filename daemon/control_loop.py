@@ -6,7 +6,7 @@ skipped). Each period it predicts the estimator's latest fused estimate (topic
 ``estimate``) to the tick time with the model in force and the thrust applied, and
 publishes that on ``state`` stamped with the tick: ``state`` is the control-rate state
 (nothing is published on it before the first estimate). It reads the RC and the sensors'
-ages (judged at most one period after the previous tick, so a stall of the loop itself is
+ages (on a clock that gains at most two periods a tick, so a stall of the loop itself is
 not blamed on the sensors whose bytes wait unread), lets ``daemon.modes`` decide the mode
 (its uncertainty failsafe on the fused estimate's standard deviations, as the estimator left
 them), and then:
@@ -111,6 +111,7 @@ class ControlLoop:
         self.lateness_ns: deque[int] = deque(maxlen=TIMING_WINDOW)
         self.max_late_ns = 0
         self._last_tick_ns: int | None = None
+        self._judged_ns: int | None = None
         self._last_mode: ModeState | None = None
         self._replan = False
         self._subs = {name: bus[name].subscribe(16) for name in
@@ -157,11 +158,12 @@ class ControlLoop:
         self.ticks += 1
         last = self._last_tick_ns
         dt = self.period_ns / 1e9 if last is None else (now - last) / 1e9
-        # Sensor ages are judged at most one period after the previous tick: after a stall
-        # of this loop the devices' bytes still wait unread, and the next tick, with the
-        # drivers caught up, judges them at its own time.
-        judged = now if last is None else min(now, last + self.period_ns)
         self._last_tick_ns = now
+        # The sensors' ages are judged on a clock that gains at most two periods a tick:
+        # while this loop stalls the devices' bytes wait unread, so the stall is not counted
+        # against them; the clock catches up a period a tick once the loop runs again.
+        judged = now if self._judged_ns is None else min(now, self._judged_ns + 2 * self.period_ns)
+        self._judged_ns = judged
         was_auto = self.modes.mode is Mode.AUTO
         self._drain()
         if self.params is not None:

@@ -79,7 +79,7 @@ async def rc_task(bus: Bus, config: DaemonConfig) -> None:
         link = SerialLink(cfg.port, 115_200, health=health)
         decoder = PpmStreamDecoder()
     await RcReceiver(link, decoder, cfg.config, health=health, publish=publish,
-                     clock=bus.clock.now_ns).run()
+                     clock=bus.clock.now_ns, sleep=bus.clock.sleep).run()
 
 
 def actuator_driver(bus: Bus, config: DaemonConfig) -> ActuatorDriver:

@@ -24,7 +24,7 @@ import enum
 import math
 import re
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -467,7 +467,9 @@ class RcReceiver:
 
     ``publish`` is called for every frame and, while no good frame arrives within
     ``config.timeout_s``, every half timeout with a lost state. The health published is a
-    snapshot; ``health`` itself is shared with the link.
+    snapshot; ``health`` itself is shared with the link. ``clock`` gives the time in ns and
+    ``sleep`` sleeps seconds of it (default: the monotonic clock and the loop's timers), so
+    the silence checks run on the clock that stamps the frames.
     """
 
     def __init__(
@@ -479,6 +481,7 @@ class RcReceiver:
         health: DriverHealth,
         publish: RcPublish,
         clock: Callable[[], int] = time.monotonic_ns,
+        sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
     ) -> None:
         self._source = source
         self._decoder = decoder
@@ -486,6 +489,7 @@ class RcReceiver:
         self.health = health
         self._publish = publish
         self._clock = clock
+        self._sleep = sleep
         self._meter = RateMeter(window_s=2.0)
         self._counted = (0, 0)
         self.state = RcState(clock(), RcLoss.NO_SIGNAL)
@@ -522,14 +526,15 @@ class RcReceiver:
 
     async def _watch_silence(self) -> None:
         timeout_ns = int(self._config.timeout_s * 1e9)
-        checked = self._clock()
+        interval = timeout_ns // 2
+        judged = self._clock()
         while True:
-            await asyncio.sleep(self._config.timeout_s / 2)
+            await self._sleep(self._config.timeout_s / 2)
             now = self._clock()
-            # judged at most half a timeout after the previous check: if this process
-            # stalled, the frames sent meanwhile still wait unread, and the next check
-            # judges with them read
-            judged, checked = min(now, checked + timeout_ns // 2), now
+            # Silence is judged on a clock that gains at most two intervals a check: while
+            # this process stalls the frames sent meanwhile wait unread, so the stall is not
+            # counted against the receiver; the clock catches up once the loop runs again.
+            judged = min(now, judged + 2 * interval)
             last = self.health.last_good_ns
             silent = last is None or judged - last > timeout_ns
             if silent and self.state.loss in (None, RcLoss.TIMEOUT, RcLoss.NO_SIGNAL):

@@ -27,6 +27,9 @@ class FakeClock:
     async def sleep_until(self, deadline_ns: int) -> None:
         self.t = max(self.t, deadline_ns)
 
+    async def sleep(self, seconds: float) -> None:
+        self.t += round(seconds * 1e9)
+
 
 @pytest.mark.asyncio
 async def test_latest_value_and_subscription_see_every_publication():
