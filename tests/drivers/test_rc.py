@@ -18,6 +18,7 @@ from drivers.rc import (
     RcConfig,
     RcLoss,
     RcReceiver,
+    RcState,
     SbusError,
     SbusFrame,
     SbusStreamDecoder,
@@ -299,3 +300,55 @@ async def test_receiver_publishes_states_and_declares_silence_lost() -> None:
     with pytest.raises(asyncio.CancelledError):
         await task
     assert source.closed
+
+
+@pytest.mark.asyncio
+async def test_a_stalled_process_is_not_a_silent_receiver() -> None:
+    # The watchdog on a fake clock, frames arriving every check. One check wakes 1 s
+    # late with the frame sent meanwhile still unread: not a loss. Then the receiver
+    # really falls silent: a loss, declared once the judging clock has caught up.
+    source = _Chunks()
+    now = [0]
+    phase = ["live"]
+    checks = {"live": 0, "stall": 0, "dead": 0}
+    frame = b"1500 1500 1500 1500 1000 1500\n"
+
+    async def sleep(seconds: float) -> None:
+        await asyncio.sleep(0)
+        checks[phase[0]] += 1
+        now[0] += 1_000_000_000 if phase[0] == "stall" else round(seconds * 1e9)
+        if phase[0] != "dead":
+            source.queue.put_nowait(frame)  # after the yield: read after this check
+        if phase[0] == "stall":
+            phase[0] = "live"
+
+    losses: list[tuple[str, RcLoss]] = []
+
+    def publish(state: RcState, health: DriverHealth) -> None:
+        if state.loss is not None:
+            losses.append((phase[0], state.loss))
+
+    receiver = RcReceiver(source, PpmStreamDecoder(), RcConfig(timeout_s=0.04),
+                          health=DriverHealth("rc"), publish=publish,
+                          clock=lambda: now[0], sleep=sleep)
+    source.queue.put_nowait(b"\n" + frame)
+    task = asyncio.create_task(receiver.run())
+
+    async def until(condition, limit: int) -> None:
+        for _ in range(limit):
+            if condition():
+                return
+            await asyncio.sleep(0)
+        raise AssertionError("condition not reached")
+
+    await until(lambda: checks["live"] >= 5, 1000)
+    phase[0] = "stall"
+    await until(lambda: checks["live"] >= 12, 1000)
+    assert receiver.state.signal_ok and losses == []  # the stall was not taken for silence
+    phase[0] = "dead"
+    await until(lambda: receiver.state.loss is RcLoss.TIMEOUT, 5000)
+    assert checks["dead"] <= 1.0 / 0.02 + 4  # within the stall's length of catching up
+    assert losses[0] == ("dead", RcLoss.TIMEOUT)
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
