@@ -93,6 +93,13 @@ class Saturation:
         """True if the command is expected above the limit for 1% of the plan or more."""
         return self.expected_fraction >= 0.01
 
+    def to_json(self) -> dict[str, float | None]:
+        """The numbers for a JSON file (``thrust_max`` null for an ideal actuator)."""
+        return {"thrust_max": self.thrust_max if np.isfinite(self.thrust_max) else None,
+                "expected_fraction": self.expected_fraction,
+                "mean_time_over_s": self.mean_time_over_s, "peak": self.peak,
+                "peak_t": self.peak_t}
+
     def describe(self) -> str:
         """One line for an operator: how long and how far, or that the limit holds."""
         if not np.isfinite(self.thrust_max):

@@ -45,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
         write_json(args.json, plan_to_json(
             result.plan, scenario=scenario.name, p_hit=result.p_hit, cost=result.cost,
             time_only=args.time_only, iterations=result.iterations,
+            saturation=result.saturation.to_json(),
             prediction=prediction_json(result.prediction)))
         print(f"wrote {args.json}")
     if args.png:
