@@ -73,7 +73,8 @@ class PlanOutcome:
     mean_path: tuple = ()
     cross_track_std: tuple = ()
     saturation: str = ""
-    """``Saturation.describe()`` if the plan's mean command exceeds the thrust limit."""
+    """``Saturation.describe()`` if the plan's command is predicted above the thrust limit
+    (``Saturation.exceeded``), else empty."""
     error: str = ""
 
 
