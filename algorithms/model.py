@@ -64,6 +64,17 @@ class ActuatorLimits:
     azimuth_max_rad: float = np.pi
     azimuth_rate_rad_s: float = np.deg2rad(95.0)
 
+    def __post_init__(self) -> None:
+        # NaN fails every comparison, so each check is written to reject it
+        if not self.thrust_max > 0:
+            raise ModelError(f"[limits] thrust_max must be positive, got {self.thrust_max}")
+        if not 0 < self.azimuth_max_rad <= np.pi + 1e-12:
+            raise ModelError("[limits] azimuth_max_deg must be in (0, 180], got "
+                             f"{np.degrees(self.azimuth_max_rad):g}")
+        if not self.azimuth_rate_rad_s > 0:
+            raise ModelError("[limits] azimuth_rate_deg_s must be positive, got "
+                             f"{np.degrees(self.azimuth_rate_rad_s):g}")
+
 
 @dataclass(frozen=True)
 class ControlWeights:
@@ -209,11 +220,14 @@ def vessel_from_dict(data: dict, where: str = "vessel") -> VesselModel:
     W_s = _matrix3(noise, "sensor_variance", f"{where} [noise]")
     plant = PlantTerms(**data.get("plant", {}))
     lim = data.get("limits", {})
-    limits = ActuatorLimits(
-        thrust_max=float(lim.get("thrust_max", np.inf)),
-        azimuth_max_rad=np.deg2rad(float(lim.get("azimuth_max_deg", 180.0))),
-        azimuth_rate_rad_s=np.deg2rad(float(lim.get("azimuth_rate_deg_s", 95.0))),
-    )
+    try:
+        limits = ActuatorLimits(
+            thrust_max=float(lim.get("thrust_max", np.inf)),
+            azimuth_max_rad=np.deg2rad(float(lim.get("azimuth_max_deg", 180.0))),
+            azimuth_rate_rad_s=np.deg2rad(float(lim.get("azimuth_rate_deg_s", 95.0))),
+        )
+    except ModelError as exc:
+        raise ModelError(f"{where} {exc}") from None
     ctl = data.get("control", {})
     unknown_ctl = sorted(set(ctl) - {"q_position", "q_velocity", "r"})
     if unknown_ctl:
