@@ -27,10 +27,15 @@ REACH_SD = 8.0
 """The command's spread is integrated over this many sd either side of its mean."""
 
 
+def _gains(pred: ErrorPrediction, controllers: Sequence[Controller]) -> np.ndarray:
+    """Each sample's maneuver's LQR gain K: (n, 2, 6)."""
+    return np.stack([controllers[k].K for k in pred.maneuver])
+
+
 def mean_commands(pred: ErrorPrediction, controllers: Sequence[Controller]) -> np.ndarray:
     """The force the control law (3.40) commands at the predicted mean error of each
     sample, through that sample's maneuver's controller: (n, 2) [tau_x, tau_y]."""
-    K = np.stack([controllers[k].K for k in pred.maneuver])
+    K = _gains(pred, controllers)
     tau_ff = np.stack([controllers[k].tau_ff for k in pred.maneuver])
     return tau_ff - np.einsum("nij,nj->ni", K, pred.mean)
 
@@ -38,7 +43,7 @@ def mean_commands(pred: ErrorPrediction, controllers: Sequence[Controller]) -> n
 def command_covariance(pred: ErrorPrediction, controllers: Sequence[Controller]
                        ) -> np.ndarray:
     """Covariance of the commanded force at each sample, K Sigma K^T: (n, 2, 2)."""
-    K = np.stack([controllers[k].K for k in pred.maneuver])
+    K = _gains(pred, controllers)
     return K @ pred.cov @ np.transpose(K, (0, 2, 1))
 
 

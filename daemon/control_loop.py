@@ -55,6 +55,7 @@ from daemon.messages import (
 )
 from daemon.modes import Health, ModeManager
 from daemon.parameters import ParameterStore
+from drivers.common import StallTolerantClock
 
 TIMING_WINDOW = 600
 """Periods over which lateness percentiles are published (a minute at 10 Hz)."""
@@ -111,7 +112,7 @@ class ControlLoop:
         self.lateness_ns: deque[int] = deque(maxlen=TIMING_WINDOW)
         self.max_late_ns = 0
         self._last_tick_ns: int | None = None
-        self._judged_ns: int | None = None
+        self._judging = StallTolerantClock(self.period_ns)
         self._last_mode: ModeState | None = None
         self._replan = False
         self._subs = {name: bus[name].subscribe(16) for name in
@@ -159,11 +160,7 @@ class ControlLoop:
         last = self._last_tick_ns
         dt = self.period_ns / 1e9 if last is None else (now - last) / 1e9
         self._last_tick_ns = now
-        # The sensors' ages are judged on a clock that gains at most two periods a tick:
-        # while this loop stalls the devices' bytes wait unread, so the stall is not counted
-        # against them; the clock catches up a period a tick once the loop runs again.
-        judged = now if self._judged_ns is None else min(now, self._judged_ns + 2 * self.period_ns)
-        self._judged_ns = judged
+        judged = self._judging.judge(now)  # a stall of this loop is not the sensors' fault
         was_auto = self.modes.mode is Mode.AUTO
         self._drain()
         if self.params is not None:

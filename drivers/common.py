@@ -74,6 +74,24 @@ class RateMeter:
         return (len(self._times) - 1) * 1e9 / span if span > 0 else 0.0
 
 
+class StallTolerantClock:
+    """The time at which a periodic check judges a device silent: ``now``, but gaining at
+    most two periods per check. While the process stalls, the bytes the device sent wait
+    unread, so the stall is not counted against the device; the clock catches up a period
+    per check once the process runs again (a silent device is then caught at most the
+    stall's length later)."""
+
+    def __init__(self, period_ns: int) -> None:
+        self._step_ns = 2 * int(period_ns)
+        self._judged_ns: int | None = None
+
+    def judge(self, now_ns: int) -> int:
+        """The judging time of a check made at ``now_ns``."""
+        last = self._judged_ns
+        self._judged_ns = now_ns if last is None else min(now_ns, last + self._step_ns)
+        return self._judged_ns
+
+
 def record_good_sample(health: DriverHealth, meter: RateMeter, t_ns: int) -> None:
     """Update ``health`` for one good sample received at ``t_ns``."""
     health.samples += 1

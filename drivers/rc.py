@@ -33,6 +33,7 @@ from drivers.common import (
     CodecError,
     DriverHealth,
     RateMeter,
+    StallTolerantClock,
     record_good_sample,
 )
 from drivers.serial_link import SerialLink
@@ -526,15 +527,12 @@ class RcReceiver:
 
     async def _watch_silence(self) -> None:
         timeout_ns = int(self._config.timeout_s * 1e9)
-        interval = timeout_ns // 2
-        judged = self._clock()
+        judging = StallTolerantClock(timeout_ns // 2)
+        judging.judge(self._clock())
         while True:
             await self._sleep(self._config.timeout_s / 2)
             now = self._clock()
-            # Silence is judged on a clock that gains at most two intervals a check: while
-            # this process stalls the frames sent meanwhile wait unread, so the stall is not
-            # counted against the receiver; the clock catches up once the loop runs again.
-            judged = min(now, judged + 2 * interval)
+            judged = judging.judge(now)  # a stall of this process is not silence
             last = self.health.last_good_ns
             silent = last is None or judged - last > timeout_ns
             if silent and self.state.loss in (None, RcLoss.TIMEOUT, RcLoss.NO_SIGNAL):
