@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import difflib
 import tomllib
+from collections.abc import Iterable
 from pathlib import Path
 
 
@@ -22,3 +24,16 @@ def parse_toml(text: str, where: str, error: type[Exception]) -> dict:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise error(f"{where}: not valid TOML ({exc})") from None
+
+
+def reject_unknown_keys(
+    table: dict, allowed: Iterable[str], where: str, error: type[Exception]
+) -> None:
+    """``error`` naming the first key of ``table`` not in ``allowed``, with the nearest
+    valid key as a 'did you mean' when one is close (a typo must not silently mean default)."""
+    allowed = sorted(allowed)
+    for key in table:
+        if key not in allowed:
+            near = difflib.get_close_matches(key, allowed, n=1)
+            hint = f" (did you mean '{near[0]}'?)" if near else ""
+            raise error(f"{where}: unknown key '{key}'{hint}; valid keys: {', '.join(allowed)}")
