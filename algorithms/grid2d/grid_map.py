@@ -6,15 +6,15 @@ axis-aligned rectangles, each one obstacle j of (5.16)-(5.19). A map file::
     name = "wall"
     start = [0, 0]              # integer cell
     goal = [4, 1]
-    x_cells = [-1, 5]           # the planner's grid: integer X from -1 to 5, Y from -2 to 1
-    y_cells = [-2, 1]
+    x_cells = [-2, 6]           # the planner's grid: integer X from -2 to 6, Y from -3 to 1
+    y_cells = [-3, 1]
     robot_radius = 0.3          # m (optional, 0.3)
     gains = [1.0, 1.0]          # a priori estimates of b_x, b_y (5.3)
     prior_variance = 1.0        # P0 of each gain (P0 I)
     noise_variance = 0.1        # W of each measured displacement (5.5)
 
     [[walls]]
-    x = [-3.5, 7.5]             # X from .. to (m)
+    x = [-3.0, 7.0]             # X from .. to (m)
     y = [1.5, 3.5]
 
 Keys are checked: an unknown key is an error naming it (and the nearest valid key), a

@@ -14,6 +14,10 @@ probability 1/2 erfc(d_kj / sqrt(2 V_kj)), V_kj = cos^2 V_x + sin^2 V_y (5.16)-(
 a plan survives if it clears every wall at every step (5.19), the start and any practice
 step included. A wall is one rectangle, one factor of (5.19) per step (not one per cell).
 
+The (1 + E[P_k]/b^2) of (5.12) over-counts the learning when b_hat_0 is the truth (one step:
+0.0476 against an exact 0.0909), but it is the thesis's prediction and what reproduces its
+14.3% for SENEEEN (without it: 19.1%); it is kept.
+
 The prediction is incremental: a ``Belief`` after k steps is all that step k+1 needs, so
 the planner evaluates only the new step of each child.
 """
