@@ -47,6 +47,20 @@ def test_monte_carlo_with_true_gains_about_the_estimate_agrees(plan, predicted):
     assert low < flights.rate < high
 
 
+def test_figure_5_3_predicted_gain_variance_matches_the_learner():
+    """(5.10)-(5.13) on the plan of Figure 5-2 against the flown estimates' mean squared error.
+    The prediction is 5-8% low ((5.12) over-counts the learning); 4,000 runs measure a
+    variance to about 2.2% (1 sd), so 15% leaves 3 sd."""
+    grid = grid_map_from_dict({"start": [0, 0], "goal": [2, 4], "x_cells": [-1, 4],
+                               "y_cells": [-1, 4], "gains": [1.0, -1.0],
+                               "prior_variance": 0.1, "noise_variance": 0.01}, "fig5-3")
+    predicted = predict_plan(grid, "EEENNNWSWN").gain_variance
+    flights = fly(grid, "EEENNNWSWN", 4000, np.random.default_rng(3))
+    measured = np.mean((flights.estimates - flights.true_gains[:, None, :]) ** 2, axis=0)
+    assert predicted == pytest.approx(measured, rel=0.15)
+    assert predicted[3, 1] == 0.1 and predicted[-1, 0] < 0.002  # no Y data before the first N
+
+
 def test_least_squares_estimates_equal_a_direct_solve():
     """(5.8)-(5.9) as fly updates them, step by step, against lstsq of the data with the prior
     as one more observation of weight R0 = W / P0."""
