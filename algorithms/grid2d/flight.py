@@ -60,7 +60,7 @@ class FlightResult:
         return float(ci.low), float(ci.high)
 
 
-def regularized_estimate(b0: np.ndarray, info0: np.ndarray, phi_y: np.ndarray,
+def regularized_estimate(b0: np.ndarray, info0: float, phi_y: np.ndarray,
                          phi_phi: np.ndarray) -> np.ndarray:
     """b_hat_N = (R0 b_hat_0 + Phi Y^T) / (R0 + Phi Phi^T) (5.8)-(5.9)."""
     return (info0 * b0 + phi_y) / (info0 + phi_phi)
