@@ -19,6 +19,7 @@ stays consistent under a learned model.
 from __future__ import annotations
 
 import json
+import math
 import re
 from typing import Any
 
@@ -80,6 +81,26 @@ def format_plan(plan: Plan) -> str:
         else:
             out.append(f"{m.letter}{m.duration:.6g}")
     return "".join(out)
+
+
+def format_probability(p: float) -> str:
+    """A probability (Phit, 3.148) as people read it: a percentage with one decimal from
+    1% up ("11.4%"), two significant digits below ("0.47%", "0.0031%"), "0%" for zero or
+    a round-off below it (never "-0.00%"), "<0.0001%" under 1e-6, ">99.9%" just short of
+    certainty and "100%" at it."""
+    if not math.isfinite(p):
+        return "n/a"
+    pct = 100.0 * min(max(p, 0.0), 1.0)
+    if pct == 0.0:
+        return "0%"
+    if pct < 1e-4:
+        return "<0.0001%"
+    if float(f"{pct:.2g}") < 1.0:
+        return f"{pct:.2g}%"
+    if pct == 100.0:
+        return "100%"
+    text = f"{pct:.1f}%"
+    return ">99.9%" if text == "100.0%" else text
 
 
 def plan_to_json(plan: Plan, **extra: Any) -> dict[str, Any]:

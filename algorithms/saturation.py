@@ -106,17 +106,21 @@ class Saturation:
                 "peak_t": self.peak_t}
 
     def describe(self) -> str:
-        """One line for an operator: how long and how far, or that the limit holds."""
+        """One finished sentence for an operator: whether the plan's predicted commands fit
+        the thrust limit, how long and how far they exceed it, and what that means."""
         if not np.isfinite(self.thrust_max):
-            return f"ideal actuator: no thrust limit (peak mean command {self.peak:.2f})"
+            return (f"Ideal actuator: no thrust limit (the mean command peaks at "
+                    f"{self.peak:.2f} model units of tau).")
+        unit = "model unit" if self.thrust_max == 1 else "model units"
+        limit = f"the thrust limit of {self.thrust_max:g} {unit} of tau"
         if not self.exceeded:
-            return (f"predicted commands within the thrust limit {self.thrust_max:g} "
-                    f"(over it {self.expected_fraction:.1%} of the time)")
-        return (f"predicted commands exceed the thrust limit {self.thrust_max:g} "
-                f"{self.expected_fraction:.0%} of the time (the mean command for "
-                f"{self.mean_time_over_s:.1f} s of {self.duration:.1f} s, peak "
-                f"{self.peak / self.thrust_max:.1f}x at {self.peak_t:.1f} s): the error "
-                "envelope and Phit assume that thrust")
+            return (f"The predicted commands stay within {limit} (above it "
+                    f"{self.expected_fraction:.1%} of the time).")
+        return (f"The predicted commands exceed {limit} {self.expected_fraction:.0%} of the "
+                f"time (the mean command for {self.mean_time_over_s:.1f} s of "
+                f"{self.duration:.1f} s, peaking at {self.peak / self.thrust_max:.1f} times "
+                f"the limit at {self.peak_t:.1f} s), so the error envelope and Phit, which "
+                "assume every command is applied in full, are likely optimistic.")
 
 
 def predicted_saturation(pred: ErrorPrediction, controllers: Sequence[Controller],

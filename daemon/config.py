@@ -36,6 +36,10 @@ MAVLINK_URL_KINDS = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
 """pymavlink connection kinds accepted in mavlink.url (a serial port is a device path)."""
 
 
+CONTROL_RATE_HZ = (1.0, 100.0)
+"""The control loop's rates that ``control.rate_hz`` accepts (Hz, inclusive)."""
+
+
 class ConfigError(UserError):
     """A configuration file with problems; the message has one line per problem."""
 
@@ -355,7 +359,7 @@ def config_from_dict(data: dict, path: Path) -> DaemonConfig:
     vessel = _vessel(top, base, where)
     mission = _mission(top, base, where)
     control = top.table("control")
-    rate = control.number("rate_hz", 10.0, 1.0, 100.0)
+    rate = control.number("rate_hz", 10.0, *CONTROL_RATE_HZ)
     control.finish()
 
     c = top.table("compass")

@@ -18,6 +18,7 @@ from mcap.records import Channel, Footer, Message, Metadata
 from mcap.stream_reader import StreamReader
 
 from algorithms.model import PARAM_NAMES
+from algorithms.plan_io import format_probability
 from daemon.errors import UserError
 
 
@@ -102,7 +103,7 @@ def summary(log: FlightLog) -> str:
     plan = log.last("plan")
     if plan is not None and plan.get("plan"):
         lines.append(f"  plan {plan['plan']}: {plan['duration']:.1f} s, "
-                     f"Phit {_fmt(plan['p_hit'])}, cost {_fmt(plan['cost'], 2)}")
+                     f"Phit {format_probability(plan['p_hit'])}, cost {_fmt(plan['cost'], 2)}")
     if kind == "mission":
         lines.append(f"  outcome: {outcome(log)}")
     model = log.last("model")

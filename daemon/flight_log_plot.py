@@ -1,67 +1,38 @@
 """A flight log as a PNG: obstacles, goal, planned mean path with its one-sigma cross-track
-envelope, and the track the vessel actually drove (matplotlib, no display)."""
+envelope, and the track the vessel actually drove (``daemon.plots.plot_flown_mission``,
+the figure `usv sitl` draws of each mission)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
-from daemon.flight_log import FlightLog
-
-
-def _envelope(path: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Left and right edges of ``path`` +- sigma across the path's direction."""
-    direction = np.gradient(path, axis=0)
-    norm = np.linalg.norm(direction, axis=1, keepdims=True)
-    normal = np.stack([-direction[:, 1], direction[:, 0]], axis=1) / np.where(norm > 0, norm, 1)
-    return path + sigma[:, None] * normal, path - sigma[:, None] * normal
+from algorithms.plan_io import format_probability
+from daemon.flight_log import FlightLog, outcome
+from daemon.plots import plot_flown_mission
 
 
-def plot_log(log: FlightLog, out: Path) -> None:
-    """Draw the log's map, plans and track into ``out``."""
-    fig, ax = plt.subplots(figsize=(9, 7))
+def plot_log(log: FlightLog, out: Path) -> Figure:
+    """Draw the log's map, plans and track into ``out``; the Figure."""
     mission = log.last("mission")
-    if mission is not None:
-        for k, obstacle in enumerate(mission["obstacles"]):
-            xy = np.array(obstacle["vertices"])
-            ax.fill(xy[:, 0], xy[:, 1], color="0.6", zorder=1,
-                    label="obstacle" if k == 0 else None)
-        gx, gy = mission["goal"]
-        ax.add_patch(plt.Circle((gx, gy), mission["goal_tolerance"], color="tab:green",
-                                alpha=0.25))
-        ax.plot(gx, gy, "s", color="tab:green", ms=8, label="goal")
+    obstacles = [np.array(o["vertices"]) for o in mission["obstacles"]] if mission else []
+    goal, tolerance = (mission["goal"], mission["goal_tolerance"]) if mission else (None, 0)
     plans = [p for p in log.topics.get("plan", []) if len(p.get("mean_path", ())) > 1]
-    for k, plan in enumerate(plans):
-        path = np.array(plan["mean_path"])
-        latest = k == len(plans) - 1
-        ax.plot(path[:, 0], path[:, 1], "-", color="tab:blue", lw=1.5 if latest else 0.8,
-                alpha=1.0 if latest else 0.4, zorder=3,
-                label=f"planned {plan['plan']} (Phit {plan['p_hit']:.3f})" if latest else None)
-        sigma = np.array(plan.get("cross_track_std", ()))
-        if len(sigma) == len(path):
-            left, right = _envelope(path, sigma)
-            ax.fill(np.r_[left[:, 0], right[::-1, 0]], np.r_[left[:, 1], right[::-1, 1]],
-                    color="tab:blue", alpha=0.15 if latest else 0.05, zorder=2,
-                    label="predicted 1-sigma envelope" if latest else None)
+    latest = plans[-1] if plans else None
     states = log.topics.get("state", [])
-    if states:
-        track = np.array([s["pose"][:2] for s in states])
-        ax.plot(track[:, 0], track[:, 1], "-", color="tab:red", lw=1.2, zorder=4,
-                label="actual track")
-        ax.plot(*track[0], "o", color="tab:red", ms=5)
+    track = np.array([s["pose"][:2] for s in states]) if states else np.zeros((0, 2))
     meta = log.metadata.get("usv", {})
-    ax.set_title(f"{log.path.name} ({meta.get('vehicle_id', '?')} {meta.get('kind', '')}, "
-                 f"{log.span_s():.0f} s)")
-    ax.set_aspect("equal")
-    ax.set_xlabel("X (m)")
-    ax.set_ylabel("Y (m)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=8)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    kind = meta.get("kind", "")
+    title = (f"{log.path.name} ({meta.get('vehicle_id', '?')} {kind}, {log.span_s():.0f} s "
+             "of vehicle time)" + (f"\n{outcome(log)}" if kind == "mission" else ""))
+    return plot_flown_mission(
+        out, obstacles, goal, tolerance,
+        np.array(latest["mean_path"]) if latest else np.zeros((0, 2)),
+        np.array(latest.get("cross_track_std", ())) if latest else np.zeros(0),
+        track, title, start=track[0] if len(track) else None,
+        earlier_plans=[np.array(p["mean_path"]) for p in plans[:-1]],
+        plan_label=(f"planned {latest['plan']} (Phit {format_probability(latest['p_hit'])})"
+                    if latest else "planned mean path"),
+        track_label="estimated track (state)")

@@ -16,6 +16,7 @@ from typing import Any
 
 import zenoh
 
+from algorithms.plan_io import format_probability
 from algorithms.scenario import Scenario
 from daemon.messages import (
     Event,
@@ -136,7 +137,7 @@ def _health(health: Health | None) -> str:
 def render(statuses: dict[str, VehicleStatus]) -> str:
     """The fleet as a table, one row per vehicle, and each vehicle's last events."""
     header = (f"{'vehicle':<10} {'mode':<6} {'armed':<5} {'X m':>7} {'Y m':>7} {'hdg':>5} "
-              f"{'m/s':>5} {'maneuver':<9} {'Phit':>6} {'health':<12} failsafe")
+              f"{'m/s':>5} {'maneuver':<9} {'Phit':>8} {'health':<12} failsafe")
     lines = [header, "-" * len(header)]
     events = []
     for vid, s in statuses.items():
@@ -148,10 +149,10 @@ def render(statuses: dict[str, VehicleStatus]) -> str:
             hdg = f"{math.degrees(-s.state.pose[2]) % 360.0:5.0f}"  # compass style, NED
             speed = f"{math.hypot(s.state.nu[0], s.state.nu[1]):5.2f}"
         maneuver = f"{s.progress.index}:{s.progress.letter}" if s.progress else "-"
-        p_hit = f"{s.p_hit:6.3f}" if s.p_hit is not None else "-"
+        p_hit = format_probability(s.p_hit) if s.p_hit is not None else "-"
         failsafe = (s.mode.failsafe or "") if s.mode else ""
         lines.append(f"{vid:<10} {mode:<6} {armed:<5} {x:>7} {y:>7} {hdg:>5} {speed:>5} "
-                     f"{maneuver:<9} {p_hit:>6} {_health(s.health):<12} {failsafe}")
+                     f"{maneuver:<9} {p_hit:>8} {_health(s.health):<12} {failsafe}")
         events += [f"  {vid}: [{e.severity.value}] {e.source}: {e.text}"
                    for e in s.last_events[-LAST_EVENTS:]]
     if not statuses:

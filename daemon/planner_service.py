@@ -17,6 +17,7 @@ import contextlib
 import json
 import logging
 import multiprocessing
+import signal
 import time
 from dataclasses import dataclass, replace
 from multiprocessing.connection import Connection
@@ -29,7 +30,7 @@ from algorithms import planner
 from algorithms.error_stats import CROSS, plan_controllers
 from algorithms.maneuvers import Plan
 from algorithms.model import ModelError, VesselModel
-from algorithms.plan_io import format_plan, plan_to_json
+from algorithms.plan_io import format_plan, format_probability, plan_to_json
 from algorithms.scenario import Scenario
 from daemon.bus import Bus
 from daemon.handoff import PlanReady
@@ -90,8 +91,7 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
         plan, pred = result.plan, result.prediction
         controllers = plan_controllers(job.scenario.vessel, plan)
     except (ValueError, ArithmeticError) as exc:  # NoPlanError, PlanError, ControlError
-        reason = getattr(exc, "reason", None) or str(exc)
-        return PlanOutcome(job.request_id, error=f"{type(exc).__name__}: {reason}")
+        return PlanOutcome(job.request_id, error=f"{type(exc).__name__}: {exc}")
     step = max(1, len(pred.t) // PATH_POINTS)
     return PlanOutcome(
         job.request_id, plan, controllers, float(result.p_hit), float(result.cost),
@@ -108,6 +108,17 @@ def _serve(conn: Connection) -> None:
         planner.warm_up()
         while True:
             conn.send(compute_plan(conn.recv()))
+
+
+def exit_description(code: int | None) -> str:
+    """How a process ended, for a person: the signal that killed it or its exit code."""
+    if code is None:
+        return "no exit status yet"
+    if code < 0:
+        with contextlib.suppress(ValueError):
+            return f"killed by {signal.Signals(-code).name}"
+        return f"killed by signal {-code}"
+    return f"exit code {code}"
 
 
 class PlanWorker:
@@ -227,9 +238,12 @@ class PlannerService:
             self._replace_worker()
             raise
         except (EOFError, OSError, TimeoutError) as exc:
+            if not isinstance(exc, TimeoutError):  # its pipe closed: reap it, off the loop
+                await asyncio.to_thread(self.worker.process.join, 2.0)
             code = self.worker.process.exitcode
             self._replace_worker()
-            what = (f"planner worker died (exit code {code})" if not isinstance(exc, TimeoutError)
+            what = (f"planner worker died ({exit_description(code)})"
+                    if not isinstance(exc, TimeoutError)
                     else f"planner took longer than {timeout_s:g} s")
             self._fail(request.request_id, what)
             return
@@ -253,8 +267,8 @@ class PlannerService:
             outcome.cross_track_std, outcome.request_id, outcome.planner)
         self.bus["plan"].publish(message)
         self._event(Severity.INFO, f"plan {message.plan} ({plan.duration:.1f} s, Phit "
-                    f"{outcome.p_hit:.3f}, cost {outcome.cost:.1f}) by {outcome.planner} "
-                    f"in {wall_time_s:.2f} s")
+                    f"{format_probability(outcome.p_hit)}, cost {outcome.cost:.1f}) by "
+                    f"{outcome.planner} in {wall_time_s:.2f} s")
         if outcome.saturation:
             self._event(Severity.WARNING, f"plan {message.plan}: {outcome.saturation}")
         self.bus["plan_ready"].publish(

@@ -19,13 +19,15 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import fcntl
 import json
 import re
+import shutil
 import socket
 import tempfile
 import time
 import tomllib
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -256,6 +258,43 @@ connect = {json.dumps(list(tm.connect))}
     return path
 
 
+WORKDIR_PREFIX = "usv-sitl-"
+_OWNER_LOCK = "owner.lock"
+
+
+def remove_stale_workdirs(root: Path | None = None) -> list[Path]:
+    """Remove the ``usv-sitl-*`` work directories under ``root`` (the system temp dir)
+    whose owner is gone (killed by SIGKILL before it could clean up); the ones removed.
+
+    A running harness holds an exclusive flock on its directory's lock file, which the
+    kernel releases when the process dies, so a lock that can be taken is a dead owner's.
+    Directories without a lock file are another program's (or a running older one's):
+    left alone."""
+    removed = []
+    for workdir in Path(root or tempfile.gettempdir()).glob(f"{WORKDIR_PREFIX}*"):
+        try:
+            with open(workdir / _OWNER_LOCK, "rb") as lock:
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:  # no lock file, or its owner runs
+            continue
+        shutil.rmtree(workdir, ignore_errors=True)
+        removed.append(workdir)
+    return removed
+
+
+@contextlib.contextmanager
+def sitl_workdir() -> Iterator[Path]:
+    """A fresh ``usv-sitl-*`` temporary directory, locked while in use and removed after;
+    first removes those that killed harnesses left behind (:func:`remove_stale_workdirs`)."""
+    remove_stale_workdirs()
+    with tempfile.TemporaryDirectory(prefix=WORKDIR_PREFIX, ignore_cleanup_errors=True) as tmp:
+        workdir = Path(tmp)
+        with open(workdir / f".{_OWNER_LOCK}", "wb") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            Path(lock.name).rename(workdir / _OWNER_LOCK)  # appears already locked
+            yield workdir
+
+
 @contextlib.asynccontextmanager
 async def sitl_daemon(scenario_path: Path, out: Path, *, speed: float, rate: float = 10.0,
                       seed: int = 0, extra: str = "", vehicle_id: str = "sitl",
@@ -274,8 +313,8 @@ async def sitl_daemon(scenario_path: Path, out: Path, *, speed: float, rate: flo
     clock = ScaledClock(speed)
     bus = Bus(clock)
     declare_topics(bus)
-    with tempfile.TemporaryDirectory(prefix="usv-sitl-") as tmp:
-        world = SitlWorld(scenario, limits, Path(tmp), clock, seed=seed, vehicle_id=vehicle_id)
+    with sitl_workdir() as tmp:
+        world = SitlWorld(scenario, limits, tmp, clock, seed=seed, vehicle_id=vehicle_id)
         world.telemetry = replace(world.telemetry, connect=tuple(zenoh_connect))
         config = load_config(sitl_config(world, scenario_path, Path(out).resolve(),
                                          control_rate_hz=rate, extra=extra))
@@ -324,14 +363,27 @@ async def arm(world: SitlWorld, bus: Bus) -> None:
     world.rc.set(azimuth=0.0)
 
 
-async def fly(world: SitlWorld, bus: Bus, missions: int) -> list[MissionSummary]:
-    """Fly ``missions`` missions to the scenario's goal; a summary of each."""
+class MissionFailedError(RuntimeError):
+    """A mission the daemon gave up before flying it (the planner's reason)."""
+
+    def __init__(self, mission: int, reason: str) -> None:
+        super().__init__(f"mission {mission}: {reason}")
+        self.mission, self.reason = mission, reason
+
+
+async def fly(world: SitlWorld, bus: Bus, missions: int,
+              on_end: Callable[[MissionSummary], None] | None = None,
+              first_number: int = 1) -> list[MissionSummary]:
+    """Fly ``missions`` missions to the scenario's goal, numbered from ``first_number``; a
+    summary of each, also handed to ``on_end`` as each mission ends. MissionFailedError as soon
+    as the daemon reports that it could not plan one (it holds then: nothing more would
+    happen)."""
     clock = world.clock
     await wait_for(lambda: bus["state"].latest is not None, clock, 30.0, "a state estimate")
     await arm(world, bus)
     summaries = []
-    for k in range(1, missions + 1):
-        if k > 1:
+    for k in range(first_number, first_number + missions):
+        if k > first_number:
             world.teleport(world.scenario.start)
             start = np.asarray(world.scenario.start, dtype=float)
 
@@ -343,14 +395,21 @@ async def fly(world: SitlWorld, bus: Bus, missions: int) -> list[MissionSummary]
             await wait_for(back, clock, 30.0, "the estimate back at the start")
         first = len(world.track)
         results = bus["mission_result"].subscribe(4)
+        failures = bus["plan_failure"].subscribe(4)
         plans = bus["plan"].subscribe(4)
         models = bus["model"].subscribe(4)
         world.rc.set(switch=SwitchPosition.HIGH)
-        try:
-            result = (await asyncio.wait_for(results.get(), MISSION_TIMEOUT_S / clock.speed)).value
-        except TimeoutError:
-            raise TimeoutError(f"SITL: mission {k} did not end within {MISSION_TIMEOUT_S:g} s"
-                               ) from None
+        ended = [asyncio.create_task(sub.get()) for sub in (results, failures)]
+        done, _ = await asyncio.wait(ended, timeout=MISSION_TIMEOUT_S / clock.speed,
+                                     return_when=asyncio.FIRST_COMPLETED)
+        for task in ended:
+            task.cancel()
+        if ended[1] in done:
+            world.rc.set(switch=SwitchPosition.LOW)
+            raise MissionFailedError(k, f"the planner failed: {ended[1].result().value.reason}")
+        if not done:
+            raise TimeoutError(f"SITL: mission {k} did not end within {MISSION_TIMEOUT_S:g} s")
+        result = ended[0].result().value
         plan_item = plans.get_nowait()
         plan = plan_item.value if plan_item else None
         model = None
@@ -361,7 +420,9 @@ async def fly(world: SitlWorld, bus: Bus, missions: int) -> list[MissionSummary]
         true_distance = float(np.hypot(*(world.state.eta[0, :2] - goal)))
         summaries.append(MissionSummary(k, plan, result, model, true_distance,
                                         world.track[first:]))
-        for sub in (results, plans, models):
+        if on_end is not None:
+            on_end(summaries[-1])
+        for sub in (results, failures, plans, models):
             sub.close()
         await wait_for(lambda: bus["mode"].latest.value.mode.value != "AUTO", clock, 10.0,
                        "HOLD after the mission")

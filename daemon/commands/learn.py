@@ -1,4 +1,4 @@
-"""`usv learn`: repeated missions in the SITL plant, learning after every maneuver (thesis 5.5).
+"""`usv learn`: repeated missions in the SITL plant, learning after each maneuver (thesis 4.1, 4.5).
 
     usv learn SCENARIO --plan PLAN [--truth TRUTH.toml] [--missions N]
               [--change "b3*2@mission3"] [--learn b3=0.05] [--png FILE]
@@ -246,36 +246,42 @@ TABLE_HEADER = (
 )
 
 
-def plot_missions(records: list[MissionRecord], path: Path) -> None:
-    """Estimates after every maneuver with one-sigma bands against the truth (PNG)."""
-    import matplotlib
+def plot_missions(records: list[MissionRecord], path: Path):
+    """Estimates after every maneuver with one-sigma bands against the truth (PNG); the
+    Figure."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from daemon.plots import MEASURED, PREDICTED, outside_legend, save
 
     names = [n for n in PARAM_NAMES if records[0].prior.free[PARAM_INDEX[n]]]
-    fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.6 * len(names)), squeeze=False)
-    for ax, name in zip(axes[:, 0], names, strict=True):
+    fig = Figure(figsize=(9, 1.5 + 3.0 * len(names)))
+    axes = fig.subplots(len(names), 1, squeeze=False)[:, 0]
+    for ax, name in zip(axes, names, strict=True):
         i = PARAM_INDEX[name]
         x0 = 0
-        for rec in records:
+        for k, rec in enumerate(records):
+            first = k == 0
             beta = np.r_[rec.prior.beta[i], [b[i] for b, _ in rec.history]]
             std = np.r_[rec.prior.std[i], [s[i] for _, s in rec.history]]
             x = np.arange(x0, x0 + len(beta))
-            ax.plot(x, beta, "b.-", lw=1)
-            ax.fill_between(x, beta - std, beta + std, color="b", alpha=0.2, lw=0)
-            ax.plot([x[0], x[-1]], [rec.truth[i]] * 2, "k--", lw=1)
-            ax.axvline(x0, color="0.7", lw=0.8)
+            ax.fill_between(x, beta - std, beta + std, color=PREDICTED, alpha=0.2, lw=0,
+                            label="estimate +- 1 sd" if first else None, gid="estimate +- 1 sd")
+            ax.plot(x, beta, ".-", color=PREDICTED, lw=1, label="estimate" if first else None,
+                    gid="estimate")
+            ax.plot([x[0], x[-1]], [rec.truth[i]] * 2, "--", color=MEASURED, lw=1.5,
+                    label="truth" if first else None, gid="truth")
+            ax.axvline(x0, color="0.7", lw=0.8, label="mission start" if first else None,
+                       gid="mission start")
             ax.text(x0, 1.0, f" mission {rec.mission}", transform=ax.get_xaxis_transform(),
-                    va="top", fontsize=8)
+                    va="bottom", fontsize=8)
             x0 += len(beta)
         ax.set_ylabel(name)
-    axes[-1, 0].set_xlabel("maneuvers (estimate after each; mission starts marked)")
-    fig.suptitle("Learned parameters (blue, one-sigma band) and the truth (dashed)")
-    fig.tight_layout()
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+        ax.margins(x=0.03, y=0.1)
+        ax.grid(alpha=0.3)
+        outside_legend(ax)
+    axes[-1].set_xlabel("maneuvers flown (the a priori value, then the estimate after each)")
+    fig.suptitle("Learned parameters against the truth")
+    return save(fig, path)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -291,7 +297,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--change", action="append", default=[],
                    help="change the truth before a mission, e.g. b3*2@mission3")
     p.add_argument("--learn", default="b3=0.05",
-                   help="free parameters and a priori std, e.g. b3=0.05,a33=0.5 (5.5.1)")
+                   help="free parameters and their a priori sd, e.g. b3=0.05,a33=0.5 "
+                        "(default b3=0.05)")
     p.add_argument("--rate", type=float, default=1.0, help="learning samples per second")
     p.add_argument("--sensor-scale", type=float, default=1.0,
                    help="multiplies the vessel's acceleration-measurement noise W_s (A.4)")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from algorithms.plan_io import format_plan, plan_to_json
+from algorithms.plan_io import format_plan, format_probability, plan_to_json
 from algorithms.planner import MAX_ITERATIONS, PlanningProblem, plan, warm_up
 from algorithms.scenario import load_scenario
 from daemon.commands._shared import write_json
@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> int:
     loaded = warm_up()
     result = plan(problem, time_only=args.time_only)
     print(f"plan {format_plan(result.plan)}: {result.duration:.1f} s, "
-          f"predicted Phit {result.p_hit:.2%}, cost {result.cost:.1f} s")
+          f"predicted Phit {format_probability(result.p_hit)}, cost {result.cost:.1f} s")
     print(f"{result.iterations} iterations in {result.wall_time_s:.2f} s "
           f"({1e3 * result.wall_time_s / max(result.iterations, 1):.1f} ms per iteration; "
           f"{loaded:.2f} s before it to load the compiled planner)")

@@ -21,19 +21,24 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import concurrent.futures
 import contextlib
 import logging
 import math
 import re
 import signal
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from algorithms.learning import CHANNEL_MASK
 from algorithms.model import PARAM_INDEX, PARAM_NAMES
+from algorithms.plan_io import format_probability
 from algorithms.scenario import load_scenario
+from daemon.config import CONTROL_RATE_HZ
 from daemon.errors import UserError
-from sim.sitl import MissionSummary, fly, sitl_daemon, wait_for
+from sim.sitl import MissionFailedError, MissionSummary, fly, sitl_daemon, wait_for
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "eccbaw.toml"
 
@@ -72,61 +77,80 @@ def summary_lines(s: MissionSummary) -> list[str]:
     lines = [f"mission {s.mission}:"]
     if s.plan is not None:
         lines.append(f"  plan       {s.plan.plan}  ({s.plan.planner})")
-        lines.append(f"  predicted  T = {s.plan.duration:.1f} s, Phit = {s.plan.p_hit:.3g}, "
-                     f"cost = {s.plan.cost:.1f}, planned in {s.plan.wall_time_s:.2f} s")
+        lines.append(f"  predicted  T = {s.plan.duration:.1f} s, Phit = "
+                     f"{format_probability(s.plan.p_hit)}, cost = {s.plan.cost:.1f} s, "
+                     f"planned in {s.plan.wall_time_s:.2f} s")
     if s.result is not None:
         outcome = "reached the goal" if s.result.reached else "did NOT reach the goal"
         lines.append(f"  outcome    {outcome}: {s.result.reason}, {s.result.duration:.1f} s, "
                      f"estimate {s.result.distance_to_goal:.2f} m / truth "
                      f"{s.true_distance:.2f} m from the goal")
-    if s.model is not None:
-        free = [n for n in PARAM_NAMES if s.model.std[PARAM_INDEX[n]] > 0]
-        learned = ", ".join(f"{n} = {s.model.beta[PARAM_INDEX[n]]:.4g} +- "
-                            f"{s.model.std[PARAM_INDEX[n]]:.2g}" for n in free)
-        alpha = ", ".join(f"{a:.3g}" for a in s.model.alpha)
-        lines.append(f"  learned    {learned} (missions {s.model.missions}, alpha {alpha})")
-    else:
+    if s.model is None:
         lines.append("  learned    (no model update)")
+        return lines
+    free = [n for n in PARAM_NAMES if s.model.std[PARAM_INDEX[n]] > 0]
+    learned = ", ".join(f"{n} = {s.model.beta[PARAM_INDEX[n]]:.4g} +- "
+                        f"{s.model.std[PARAM_INDEX[n]]:.2g}" for n in free)
+    n = s.model.missions
+    lines.append(f"  learned    {learned} (1 sd; the model has learned from {n} "
+                 f"mission{'' if n == 1 else 's'} under --out)")
+    if s.model.alpha and free:
+        alpha = ", ".join(f"{a:.3g} for {name}" for name, a in
+                          zip(free, parameter_alphas(s.model.alpha, free), strict=True))
+        lines.append(f"  alpha      {alpha} (4.118: 1 when this mission's prediction errors "
+                     "were as the model expected; above 1 its sd was widened by sqrt(alpha))")
     return lines
 
 
-def plot_mission(s: MissionSummary, scenario, path: Path) -> None:
-    """The true track, the planned mean path and the obstacles of one mission (PNG)."""
-    import matplotlib
+def parameter_alphas(channel_alpha: tuple[float, ...], names: list[str]) -> list[float]:
+    """The posterior factor alpha of (4.118) applied to each named parameter: the largest
+    of its channels' (surge, sway, yaw)."""
+    mask = CHANNEL_MASK[:, [PARAM_INDEX[n] for n in names]]
+    return [float(np.max(np.where(column, channel_alpha, 0.0))) for column in mask.T]
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 5))
-    for poly in scenario.obstacles:
-        x, y = poly.exterior.xy
-        ax.fill(x, y, color="0.6")
-    if s.plan is not None and s.plan.mean_path:
-        path_xy = np.array(s.plan.mean_path)
-        sd = np.array(s.plan.cross_track_std)
-        ax.plot(path_xy[:, 0], path_xy[:, 1], "b--", lw=1, label="planned mean path")
-        ax.scatter(path_xy[:, 0], path_xy[:, 1], s=(sd / max(sd.max(), 1e-9)) * 40, c="b",
-                   alpha=0.3, label="cross-track sd (size)")
-    track = np.array(s.track)
-    if len(track):
-        ax.plot(track[:, 1], track[:, 2], "k-", lw=1.2, label="true track")
-    ax.add_patch(plt.Circle(scenario.goal, scenario.goal_tolerance, fill=False, color="g"))
-    ax.plot(*scenario.goal, "g*", ms=10, label="goal")
-    ax.set_aspect("equal")
-    ax.set_xlabel("X (m)")
-    ax.set_ylabel("Y (m)")
-    ax.legend(fontsize=8, loc="best")
-    ax.set_title(f"mission {s.mission}: {s.plan.plan if s.plan else 'no plan'}")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+MISSION_PNG = re.compile(r"mission([0-9]+)\.png")
+
+
+def next_mission_number(out: Path) -> int:
+    """The number of this run's first mission: one after the highest ``missionN.png``
+    already under ``out``, so repeated runs on one --out never reuse a number or a file."""
+    numbers = [int(m.group(1)) for f in out.glob("mission*.png")
+               if (m := MISSION_PNG.fullmatch(f.name))]
+    return max(numbers, default=0) + 1
+
+
+def plot_mission(s: MissionSummary, scenario, path: Path):
+    """The true track, the planned mean path with its one-sigma cross-track envelope, the
+    obstacles and the goal of one mission, its outcome in the title (PNG); the Figure."""
+    from daemon.plots import plot_flown_mission
+
+    if s.result is None:
+        outcome = "no result"
+    else:
+        outcome = ("reached the goal" if s.result.reached else "did NOT reach the goal") + (
+            f" ({s.result.reason})" if s.result.reason else "")
+    plan = s.plan
+    title = (f"mission {s.mission}: {plan.plan if plan else 'no plan'}, {outcome}"
+             + (f"\npredicted T = {plan.duration:.1f} s, Phit = "
+                f"{format_probability(plan.p_hit)}" if plan else ""))
+    obstacles = [np.asarray(poly.exterior.coords) for poly in scenario.obstacles]
+    track = np.array(s.track)[:, 1:3] if s.track else np.zeros((0, 2))
+    return plot_flown_mission(
+        path, obstacles, scenario.goal, scenario.goal_tolerance,
+        np.array(plan.mean_path) if plan else np.zeros((0, 2)),
+        np.array(plan.cross_track_std) if plan else np.zeros(0), track, title,
+        start=np.asarray(scenario.start)[:2])
 
 
 async def run_sitl(scenario_path: Path, missions: int, speed: float, rate: float, out: Path,
                    seed: int = 0, vehicle_id: str = "sitl", idle_s: float = 0.0,
-                   connect: tuple[str, ...] = ()) -> list[MissionSummary] | None:
-    """Fly the missions, then idle in HOLD for ``idle_s`` s; returns the missions' summaries,
-    or None if SIGTERM/SIGINT stopped it before the missions ended."""
+                   connect: tuple[str, ...] = (),
+                   on_end: Callable[[MissionSummary], None] | None = None,
+                   first_number: int = 1) -> list[MissionSummary] | None:
+    """Fly the missions (numbered from ``first_number``, each handed to ``on_end`` as it
+    ends), then idle in HOLD for ``idle_s`` s; returns the missions' summaries, or None if
+    SIGTERM/SIGINT stopped it before the missions ended."""
     loop = asyncio.get_running_loop()
     terminated = asyncio.Event()  # the daemon sets it on SIGTERM/SIGINT once it runs
     for sig in (signal.SIGTERM, signal.SIGINT):  # until then, this does
@@ -143,7 +167,7 @@ async def run_sitl(scenario_path: Path, missions: int, speed: float, rate: float
         async def work() -> None:
             nonlocal summaries
             if missions:
-                summaries = await fly(world, bus, missions)
+                summaries = await fly(world, bus, missions, on_end, first_number)
             else:
                 await wait_for(lambda: bus["state"].latest is not None, world.clock, 30.0,
                                "a state estimate")
@@ -178,22 +202,32 @@ def main(args: argparse.Namespace) -> int:
                         "'_', '.' or '-'")
     if not (args.speed > 0 and math.isfinite(args.speed)) or args.speed > 20:
         raise UserError("--speed must be a number in (0, 20]")
+    lo, hi = CONTROL_RATE_HZ
+    if not (lo <= args.rate <= hi and float(args.rate).is_integer()):
+        raise UserError(f"--rate must be a whole number of Hz in {lo:g}..{hi:g} (a multiple "
+                        f"of the learner's 1 Hz), got {args.rate:g}")
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     out = args.out
     if args.fresh:
         (out / "state" / "learned_model.json").unlink(missing_ok=True)
     scenario = load_scenario(args.scenario)
-    summaries = asyncio.run(run_sitl(Path(args.scenario), args.missions, args.speed,
-                                     args.rate, out, args.seed, args.vehicle_id, args.idle,
-                                     tuple(args.connect)))
+    out.mkdir(parents=True, exist_ok=True)
+    with concurrent.futures.ThreadPoolExecutor(1) as plotter:  # off the daemon's event loop
+
+        def report(s: MissionSummary) -> None:
+            png = out / f"mission{s.mission}.png"
+            print("\n".join([*summary_lines(s), f"  plot       {png}"]), flush=True)
+            plotter.submit(plot_mission, s, scenario, png)
+
+        try:
+            summaries = asyncio.run(run_sitl(
+                Path(args.scenario), args.missions, args.speed, args.rate, out, args.seed,
+                args.vehicle_id, args.idle, tuple(args.connect), report,
+                next_mission_number(out)))
+        except MissionFailedError as exc:
+            raise UserError(f"{args.scenario}: {exc}") from None
     if summaries is None:
         return 1
-    out.mkdir(parents=True, exist_ok=True)
-    for s in summaries:
-        print("\n".join(summary_lines(s)))
-        png = out / f"mission{s.mission}.png"
-        plot_mission(s, scenario, png)
-        print(f"  plot       {png}")
     print(f"log and model under {out}/log and {out}/state")
     reached = all(s.result is not None and s.result.reached for s in summaries)
     return 0 if reached else 1

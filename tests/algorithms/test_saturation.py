@@ -16,7 +16,12 @@ from algorithms.error_stats import plan_controllers, predict
 from algorithms.model import load_vessel
 from algorithms.plan_io import format_plan, parse_plan
 from algorithms.planner import PlanningProblem, plan
-from algorithms.saturation import mean_commands, predicted_saturation, probability_outside
+from algorithms.saturation import (
+    Saturation,
+    mean_commands,
+    predicted_saturation,
+    probability_outside,
+)
 from algorithms.scenario import load_scenario
 from daemon.planner_service import PlanJob, compute_plan
 from sim.montecarlo import run_plan
@@ -81,12 +86,27 @@ def test_expected_time_over_the_limit_matches_the_monte_carlo(scenario, plan_tex
 def test_the_planner_and_the_daemon_say_when_a_plan_needs_more_thrust():
     sc = load_scenario("scenarios/wall_backout.toml")
     ideal = plan(PlanningProblem.from_scenario(sc))
-    assert ideal.saturation.describe().startswith("ideal actuator")
+    assert ideal.saturation.describe().startswith("Ideal actuator: no thrust limit")
     limited = replace(sc, vessel=replace(sc.vessel, limits=load_vessel().limits))
     result = plan(PlanningProblem.from_scenario(limited))
     assert result.saturation.exceeded and result.saturation.peak > 2.0
     assert format_plan(result.plan) == format_plan(ideal.plan)  # the search ignores the limit
-    assert "exceed the thrust limit 1 " in result.saturation.describe()
+    assert "exceed the thrust limit of 1 model unit of tau " in result.saturation.describe()
     outcome = compute_plan(PlanJob(1, limited, limited.start))
     assert outcome.saturation == result.saturation.describe()
     assert compute_plan(PlanJob(2, sc, sc.start)).saturation == ""
+
+
+def test_the_thrust_sentence_is_one_finished_sentence_with_its_unit():
+    over = Saturation(1.0, 0.35, 12.04, 3.21, 0.5, 60.0)
+    assert over.describe() == (
+        "The predicted commands exceed the thrust limit of 1 model unit of tau 35% of the "
+        "time (the mean command for 12.0 s of 60.0 s, peaking at 3.2 times the limit at "
+        "0.5 s), so the error envelope and Phit, which assume every command is applied in "
+        "full, are likely optimistic.")
+    within = Saturation(1.0, 0.003, 0.0, 0.8, 2.0, 60.0)
+    assert within.describe() == ("The predicted commands stay within the thrust limit of 1 "
+                                 "model unit of tau (above it 0.3% of the time).")
+    ideal = Saturation(float("inf"), 0.0, 0.0, 0.52, 1.0, 60.0)
+    assert ideal.describe() == ("Ideal actuator: no thrust limit (the mean command peaks at "
+                                "0.52 model units of tau).")

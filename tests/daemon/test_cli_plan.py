@@ -18,7 +18,7 @@ def test_plan_writes_png_and_a_json_plan_that_predict_accepts(tmp_path, capsys):
     assert main(["plan", NARROW, "--time-only", "--png", str(png), "--json", str(out)]) == 0
     text = capsys.readouterr().out
     assert "predicted Phit" in text and "iterations" in text
-    assert "ideal actuator: no thrust limit" in text  # the scenarios' actuator
+    assert "Ideal actuator: no thrust limit" in text  # the scenarios' actuator
     assert png.stat().st_size > 20_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     data = json.loads(out.read_text())
     assert data["time_only"] and data["plan"] == "ew(6,0)"

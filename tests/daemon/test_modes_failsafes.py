@@ -172,7 +172,7 @@ async def test_every_failsafe_goes_to_hold_with_an_event(tmp_path):
         for p in workers:
             os.kill(p.pid, signal.SIGKILL)
         await _until_mode(world, bus, Mode.HOLD, "planner_failure", timeout=20.0)
-        assert "died" in bus["plan_failure"].latest.value.reason
+        assert "died (killed by SIGKILL)" in bus["plan_failure"].latest.value.reason
         await _back_to_hold(world, bus)
 
         # a learner refusal: the learner is handed data it must refuse
