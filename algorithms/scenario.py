@@ -120,7 +120,10 @@ def scenario_from_dict(data: dict, where: str, base: Path) -> Scenario:
         vessel = load_vessel(candidate if candidate.suffix == ".toml" else vessel_ref)
     except ModelError as exc:
         raise ScenarioError(f"{where}: {exc}") from None
-    vessel = vessel.with_noise_scale(_number(data, "noise_scale", where, 1.0))
+    noise_scale = _number(data, "noise_scale", where, 1.0)
+    if noise_scale < 0:
+        raise ScenarioError(f"{where}: 'noise_scale' must be >= 0, got {noise_scale:g}")
+    vessel = vessel.with_noise_scale(noise_scale)
     if "mean_force" in data:
         beta = vessel.beta.copy()
         beta[[PARAM_INDEX["fU"], PARAM_INDEX["fV"]]] = _point(data, "mean_force", where, 2)

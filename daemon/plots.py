@@ -21,6 +21,7 @@ from matplotlib.patches import Circle
 from algorithms.error_stats import CROSS, ErrorPrediction
 from algorithms.maneuvers import Plan
 from algorithms.scenario import Scenario
+from daemon.errors import UserError
 from sim.montecarlo import MonteCarloResult
 
 OBSTACLE = "0.6"
@@ -101,10 +102,14 @@ def outside_legend(ax: Axes) -> None:
 
 
 def save(fig: Figure, path: Path) -> Figure:
-    """Write the figure as a PNG (parent directory created); the figure."""
+    """Write the figure as a PNG (parent directory created); the figure. UserError naming
+    the file if it cannot be written."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=110, bbox_inches="tight")
+    except OSError as exc:
+        raise UserError(f"cannot write {path}: {exc.strerror}") from None
     return fig
 
 

@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 from algorithms.maneuvers import Plan
 from algorithms.plan_io import read_plan_argument
 from algorithms.scenario import Scenario, load_scenario
+from daemon.errors import UserError
 
 
 def add_scenario_and_plan(parser: argparse.ArgumentParser) -> None:
@@ -29,7 +31,17 @@ def load_scenario_and_plan(args: argparse.Namespace) -> tuple[Scenario, Plan]:
     return scenario, scenario.plan(start_letter, items, start)
 
 
+def check_positive(value: float, flag: str, unit: str) -> None:
+    """UserError naming ``flag`` unless ``value`` is a finite number > 0 (of ``unit``)."""
+    if not (value > 0 and math.isfinite(value)):
+        raise UserError(f"{flag} must be a positive number of {unit}, got {value:g}")
+
+
 def write_json(path: Path, data: dict[str, Any]) -> None:
-    """Write a JSON document, creating the parent directory."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(data, indent=1), encoding="utf-8")
+    """Write a JSON document, creating the parent directory (UserError naming the file if
+    it cannot be written)."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(data, indent=1), encoding="utf-8")
+    except OSError as exc:
+        raise UserError(f"cannot write {path}: {exc.strerror}") from None

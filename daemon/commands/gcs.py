@@ -16,6 +16,7 @@ import time
 import zenoh
 
 from algorithms.scenario import load_scenario
+from daemon.commands._shared import check_positive
 from daemon.errors import UserError
 from daemon.ground_station import Fleet, mission_from_scenario, render, send_command
 from daemon.messages import Mode
@@ -62,6 +63,7 @@ def _commands(args: argparse.Namespace) -> list[tuple[str, object]]:
 
 def run(args: argparse.Namespace) -> int:
     """Send the commands asked for, then show the fleet."""
+    check_positive(args.timeout, "--timeout", "seconds")
     commands = _commands(args)
     conf = session_config("peer", tuple(args.listen), tuple(args.connect or [DEFAULT_ENDPOINT]),
                           False)

@@ -6,7 +6,12 @@ import argparse
 
 from algorithms.error_stats import plan_controllers, predict
 from algorithms.plan_io import format_plan, plan_to_json
-from daemon.commands._shared import add_scenario_and_plan, load_scenario_and_plan, write_json
+from daemon.commands._shared import (
+    add_scenario_and_plan,
+    check_positive,
+    load_scenario_and_plan,
+    write_json,
+)
 from daemon.commands.predict import prediction_json
 from daemon.errors import UserError
 from sim.montecarlo import run_plan
@@ -27,6 +32,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the Monte Carlo, print the agreement with the prediction, write PNG and JSON."""
     if args.runs < 2:
         raise UserError(f"--runs must be at least 2, got {args.runs}")
+    check_positive(args.dt, "--dt", "seconds")
     if not round(args.dt / 0.02, 9).is_integer():
         raise UserError(f"--dt must be a multiple of the 0.02 s integration step, got {args.dt}")
     scenario, plan = load_scenario_and_plan(args)

@@ -7,7 +7,12 @@ import argparse
 from algorithms.error_stats import ALONG, CROSS, HEADING, ErrorPrediction, predict
 from algorithms.maneuvers import Plan
 from algorithms.plan_io import format_plan, plan_to_json
-from daemon.commands._shared import add_scenario_and_plan, load_scenario_and_plan, write_json
+from daemon.commands._shared import (
+    add_scenario_and_plan,
+    check_positive,
+    load_scenario_and_plan,
+    write_json,
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -44,6 +49,7 @@ def summary(plan: Plan, pred: ErrorPrediction) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Predict, print a summary, write the PNG and JSON asked for."""
+    check_positive(args.dt, "--dt", "seconds")
     scenario, plan = load_scenario_and_plan(args)
     pred = predict(plan, scenario.vessel, dt=args.dt)
     print(summary(plan, pred))

@@ -211,7 +211,10 @@ def main(args: argparse.Namespace) -> int:
     if args.fresh:
         (out / "state" / "learned_model.json").unlink(missing_ok=True)
     scenario = load_scenario(args.scenario)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out {out}: {exc.strerror}") from None
     with concurrent.futures.ThreadPoolExecutor(1) as plotter:  # off the daemon's event loop
 
         def report(s: MissionSummary) -> None:
