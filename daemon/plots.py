@@ -50,7 +50,10 @@ def path_envelope(path: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.n
     path without its reference headings: a logged or published mean path)."""
     direction = np.gradient(path, axis=0)
     heading = np.arctan2(direction[:, 1], direction[:, 0])
-    return _envelope(path, heading, sigma)
+    step = np.hypot(direction[:, 0], direction[:, 1])
+    moving = step > 0.3 * max(float(np.median(step)), 1e-12)
+    held = np.maximum.accumulate(np.where(moving, np.arange(len(path)), 0))
+    return _envelope(path, heading[held], sigma)  # turning in place: the last heading moved
 
 
 def draw_band(ax: Axes, left: np.ndarray, right: np.ndarray, label: str | None,
