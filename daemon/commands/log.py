@@ -8,6 +8,7 @@ predicted envelope and the actual track.
 from __future__ import annotations
 
 import argparse
+import textwrap
 from pathlib import Path
 
 from daemon.flight_log import read_log, summary
@@ -27,10 +28,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.set_defaults(func=run_plot)
 
 
+READING_NOTE = (
+    "Durations are by the vehicle's clock (simulated time under usv sitl), from a file's "
+    "first message to its last, planning included. \"model after N missions\": the model "
+    "in force when the file ended, learned from N completed missions (0: the a priori model).")
+"""Printed after the summaries: which clock, and what the model line means."""
+
+
 def run_summary(args: argparse.Namespace) -> int:
-    """Print the summary of every file."""
+    """Print the summary of every file, then how to read them."""
     for path in args.files:
         print(summary(read_log(path)))
+    print(textwrap.fill(READING_NOTE, 100))
     return 0
 
 

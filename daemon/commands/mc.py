@@ -17,6 +17,12 @@ from daemon.errors import UserError
 from sim.montecarlo import run_plan
 from sim.validation import COMPONENTS, compare
 
+ALONG_NOTE = (
+    "         (a known limit, see the README: the along-track sd is about 1 cm and "
+    "under-predicted\n          on the straights; the cross-track and heading lines are "
+    "the checked ones)")
+"""Printed under the along-track line: that its sd ratio is not a claim of the prediction."""
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the `mc` subcommand."""
@@ -61,6 +67,8 @@ def run(args: argparse.Namespace) -> int:
             f" worst |mean gap|/sd {a.worst_mean_gap:5.2f} at {a.at_time_mean:5.1f} s"
             f" ({a.samples} samples, {a.excluded} near switches left out)"
         )
+        if name == "along":
+            print(ALONG_NOTE)
     if args.json:
         write_json(args.json, {
             "scenario": scenario.name,

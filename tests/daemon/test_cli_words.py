@@ -118,3 +118,28 @@ def test_only_work_directories_whose_owner_died_are_removed(tmp_path, monkeypatc
         assert not dead.exists() and foreign.exists() and live.exists()
         assert remove_stale_workdirs(tmp_path) == []  # a running harness's is kept
     assert not live.exists()
+
+
+def test_usv_log_summary_says_which_clock_and_what_the_model_line_means(tmp_path, capsys):
+    from mcap.writer import Writer
+
+    path = tmp_path / "empty.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start()
+        writer.finish()
+    assert main(["log", "summary", str(path)]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    assert text.endswith(
+        "Durations are by the vehicle's clock (simulated time under usv sitl), from a file's "
+        "first message to its last, planning included. \"model after N missions\": the model "
+        "in force when the file ended, learned from N completed missions (0: the a priori "
+        "model).")
+
+
+def test_usv_mc_says_the_along_track_sd_is_a_known_limit_where_it_prints_it(capsys):
+    assert main(["mc", ECCBAW, "--plan", "eccbaw", "--runs", "4"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    along = next(k for k, line in enumerate(lines) if line.startswith("along "))
+    assert lines[along + 1].strip().startswith("(a known limit, see the README: the "
+                                               "along-track sd is about 1 cm")
