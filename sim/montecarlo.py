@@ -77,6 +77,7 @@ def run_plan(
     contact: Callable[[np.ndarray], np.ndarray] | None = None,
     count_above: float | None = None,
     executor_thrust_max: float | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> MonteCarloResult:
     """Run ``plan`` ``runs`` times on the plant ``truth``; sample e0 at (maneuver, tau) points.
 
@@ -89,6 +90,7 @@ def run_plan(
     truth's thrust limit, which saturates them; a larger one only counts them). The
     executor paces the reference by ``executor_thrust_max`` (default: the truth's limit,
     as the daemon's executor does by its vessel's; ``inf`` runs it at the plan's rate).
+    ``progress`` is called every control period with the simulated time (s).
     """
     start = time.perf_counter()
     sample_k, sample_tau = (np.asarray(x) for x in samples)
@@ -149,6 +151,8 @@ def run_plan(
             lim = truth.limits.thrust_max if count_above is None else count_above
             saturated += int(np.sum(np.hypot(tau_cmd[active, 0], tau_cmd[active, 1]) > lim))
             commands += int(active.sum())
+            if progress is not None:
+                progress(step * dt)
         force, limited = plant.thruster(state, tau_cmd)
         slew_limited += int(np.sum(limited & active))
         plant.step(state, force)

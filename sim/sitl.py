@@ -40,6 +40,7 @@ from algorithms.scenario import Scenario, load_scenario
 from daemon.bus import Bus
 from daemon.mavlink_streams import Origin
 from daemon.messages import MissionResult, ModelMessage, PlanMessage
+from daemon.progress import status
 from drivers.actuators import ActuatorCalibration
 from drivers.positioning import Baseline
 from drivers.rc import RcConfig, SwitchPosition
@@ -363,6 +364,20 @@ async def arm(world: SitlWorld, bus: Bus) -> None:
     world.rc.set(azimuth=0.0)
 
 
+async def _planning_status(bus: Bus, mission: int) -> None:
+    """A status line on a terminal until the mission's plan (or its failure) arrives."""
+    arrived = [bus[name].subscribe(1) for name in ("plan", "plan_failure")]
+    waits = [asyncio.create_task(sub.get()) for sub in arrived]
+    try:
+        with status(f"mission {mission}: waiting for the planner"):
+            await asyncio.wait(waits, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for task in waits:
+            task.cancel()
+        for sub in arrived:
+            sub.close()
+
+
 class MissionFailedError(RuntimeError):
     """A mission the daemon gave up before flying it (the planner's reason)."""
 
@@ -400,10 +415,12 @@ async def fly(world: SitlWorld, bus: Bus, missions: int,
         models = bus["model"].subscribe(4)
         world.rc.set(switch=SwitchPosition.HIGH)
         ended = [asyncio.create_task(sub.get()) for sub in (results, failures)]
+        planning = asyncio.create_task(_planning_status(bus, k))
         done, _ = await asyncio.wait(ended, timeout=MISSION_TIMEOUT_S / clock.speed,
                                      return_when=asyncio.FIRST_COMPLETED)
-        for task in ended:
+        for task in (*ended, planning):
             task.cancel()
+        await asyncio.gather(planning, return_exceptions=True)
         if ended[1] in done:
             world.rc.set(switch=SwitchPosition.LOW)
             raise MissionFailedError(k, f"the planner failed: {ended[1].result().value.reason}")

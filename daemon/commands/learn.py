@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import math
 import re
+import sys
 import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
@@ -47,6 +48,7 @@ from algorithms.model import PARAM_INDEX, PARAM_NAMES, ModelError, VesselModel
 from algorithms.plan_io import read_plan_argument
 from algorithms.scenario import Scenario, ScenarioError, load_scenario
 from daemon.errors import UserError
+from daemon.progress import bar
 from sim.learning_runs import PLANT_DT, sitl_learning_runs
 
 # ------------------------------------------------------------------------ arguments
@@ -329,12 +331,16 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"--rate {args.rate:g} must divide the plant's {1 / PLANT_DT:g} Hz")
     print(TABLE_HEADER, flush=True)
     records = []
-    for record in fly_missions(
-        scenario, start_letter, items, start, truth, prior_sd, missions=args.missions,
-        changes=changes, rate_hz=args.rate, sensor_scale=args.sensor_scale, seed=args.seed,
-    ):
-        print(format_record(record), flush=True)
-        records.append(record)
+    with bar(args.missions, "missions flown", "mission") as shown:
+        for record in fly_missions(
+            scenario, start_letter, items, start, truth, prior_sd, missions=args.missions,
+            changes=changes, rate_hz=args.rate, sensor_scale=args.sensor_scale,
+            seed=args.seed,
+        ):
+            shown.write(format_record(record), file=sys.stdout)  # above the bar
+            sys.stdout.flush()
+            shown.update(1)
+            records.append(record)
     if args.png is not None:
         plot_missions(records, args.png)
         print(f"wrote {args.png}")

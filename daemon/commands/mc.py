@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 from algorithms.error_stats import plan_controllers, predict
 from algorithms.plan_io import format_plan, plan_to_json
@@ -14,6 +15,7 @@ from daemon.commands._shared import (
 )
 from daemon.commands.predict import prediction_json
 from daemon.errors import UserError
+from daemon.progress import bar
 from sim.montecarlo import run_plan
 from sim.validation import COMPONENTS, compare
 
@@ -43,14 +45,17 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--dt must be a multiple of the 0.02 s integration step, got {args.dt}")
     scenario, plan = load_scenario_and_plan(args)
     pred = predict(plan, scenario.vessel, dt=args.dt)
-    mc = run_plan(
-        plan,
-        plan_controllers(scenario.vessel, plan),
-        scenario.vessel,
-        runs=args.runs,
-        samples=(pred.maneuver, pred.tau),
-        seed=args.seed,
-    )
+    seconds = math.ceil(plan.duration)
+    with bar(seconds, f"{args.runs} runs, plan time", "s") as shown:
+        mc = run_plan(
+            plan,
+            plan_controllers(scenario.vessel, plan),
+            scenario.vessel,
+            runs=args.runs,
+            samples=(pred.maneuver, pred.tau),
+            seed=args.seed,
+            progress=lambda t: shown.update(min(int(t), seconds) - shown.n),
+        )
     print(f"plan {format_plan(plan)}: {args.runs} runs in {mc.wall_time_s:.2f} s")
     print(
         f"thrust saturated {100 * mc.saturated_fraction:.1f}% of commands, servo slew-limited "

@@ -11,6 +11,7 @@ from algorithms.scenario import load_scenario
 from daemon.commands._shared import write_json
 from daemon.commands.predict import prediction_json
 from daemon.errors import UserError
+from daemon.progress import status
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,8 +34,11 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--max-iterations must be at least 1, got {args.max_iterations}")
     scenario = load_scenario(args.scenario)
     problem = PlanningProblem.from_scenario(scenario, max_iterations=args.max_iterations)
-    loaded = warm_up()
-    result = plan(problem, time_only=args.time_only)
+    with status("loading the planner's compiled kernels (the first run compiles them, "
+                "up to a minute)"):
+        loaded = warm_up()
+    with status(f"planning (up to {args.max_iterations} expansions)"):
+        result = plan(problem, time_only=args.time_only)
     print(f"plan {format_plan(result.plan)}: {result.duration:.1f} s, "
           f"predicted Phit {format_probability(result.p_hit)}, cost {result.cost:.1f} s")
     print(f"{result.iterations} iterations in {result.wall_time_s:.2f} s "

@@ -1,0 +1,50 @@
+"""Progress on a terminal, silence in a pipe: tqdm bars and status lines on stderr.
+
+Both show only when stderr is a terminal (tqdm's ``disable=None``), so a piped or logged
+run prints exactly what it printed before, and clear themselves when done (``leave``
+false). A :func:`status` line is for work that cannot report how far it is (loading or
+compiling the planner's kernels, waiting for a plan): it shows the elapsed time, ticked
+by a thread while the caller blocks.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import threading
+from collections.abc import Iterator
+
+from tqdm import tqdm
+
+TICK_S = 0.5
+"""How often a status line's elapsed time is redrawn."""
+
+
+def bar(total: float | None, desc: str, unit: str) -> tqdm:
+    """A progress bar to ``update`` (or iterate); silent unless stderr is a terminal."""
+    return tqdm(total=total, desc=desc, unit=unit, disable=None, leave=False,
+                file=sys.stderr, dynamic_ncols=True)
+
+
+@contextlib.contextmanager
+def status(desc: str) -> Iterator[None]:
+    """``desc: <elapsed>`` on one line while the block runs; silent unless stderr is a
+    terminal."""
+    line = tqdm(desc=desc, total=None, bar_format="{desc}: {elapsed}", disable=None,
+                leave=False, file=sys.stderr, dynamic_ncols=True)
+    stop = threading.Event()
+
+    def tick() -> None:
+        while not stop.wait(TICK_S):
+            line.refresh()
+
+    ticker = threading.Thread(target=tick, daemon=True, name="progress-status")
+    if not line.disable:
+        ticker.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        if ticker.is_alive():
+            ticker.join()
+        line.close()
