@@ -22,6 +22,7 @@ from algorithms.obstacles import ObstacleMap
 from algorithms.plan_io import format_plan
 from algorithms.planner import PlanningProblem, plan
 from algorithms.scenario import load_scenario
+from daemon.progress import simulated
 from sim.collisions import clopper_pearson, hull_contact
 from sim.montecarlo import run_plan
 from sim.system2 import A2, W2, survival
@@ -71,9 +72,11 @@ def part2(runs: int) -> None:
             res = plan(problem, time_only=time_only)
             p = res.plan
             pred = predict(p, sc.vessel)
-            mc = run_plan(p, plan_controllers(sc.vessel, p), sc.vessel, runs=runs,
-                          samples=(pred.maneuver, pred.tau), seed=11,
-                          contact=hull_contact(obstacles, problem.footprint))
+            with simulated(p.duration, f"{name}: {runs} runs") as progress:
+                mc = run_plan(p, plan_controllers(sc.vessel, p), sc.vessel, runs=runs,
+                              samples=(pred.maneuver, pred.tau), seed=11,
+                              contact=hull_contact(obstacles, problem.footprint),
+                              progress=progress)
             hits = int(np.isfinite(mc.first_contact).sum())
             lo, hi = clopper_pearson(hits, runs)
             rate = hits / runs

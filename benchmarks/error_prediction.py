@@ -30,6 +30,7 @@ from algorithms.model import load_vessel
 from algorithms.plan_io import format_plan, parse_plan
 from algorithms.saturation import predicted_saturation
 from algorithms.scenario import load_scenario
+from daemon.progress import simulated
 from sim.montecarlo import run_plan
 from sim.plant import with_drag
 from sim.validation import COMPONENTS, compare
@@ -69,14 +70,18 @@ def main(runs: int) -> None:
         ctrls = plan_controllers(vessel, plan)
         pred = predict(plan, vessel)
         thesis = predict(plan, vessel, linearize="reference")
-        mc = run_plan(plan, ctrls, vessel, runs=runs, samples=(pred.maneuver, pred.tau), seed=7)
+        with simulated(plan.duration, f"{scenario.name}: {runs} runs") as progress:
+            mc = run_plan(plan, ctrls, vessel, runs=runs, samples=(pred.maneuver, pred.tau),
+                          seed=7, progress=progress)
         t_pred = time_prediction(plan, vessel, ctrls)
         print(f"\n{scenario.name}: {format_plan(plan)} ({plan.duration:.1f} s)")
         report(pred, mc, "prediction")
         report(thesis, mc, "thesis linearisation")
         for scale, label in ((2.0, "plant drag x2 (+10%)"), (0.0, "plant w/o quad drag")):
-            mc_drag = run_plan(plan, ctrls, with_drag(vessel, scale), runs=runs,
-                               samples=(pred.maneuver, pred.tau), seed=7)
+            with simulated(plan.duration, f"{scenario.name}, {label}") as progress:
+                mc_drag = run_plan(plan, ctrls, with_drag(vessel, scale), runs=runs,
+                                   samples=(pred.maneuver, pred.tau), seed=7,
+                                   progress=progress)
             report(pred, mc_drag, label)
         mc_fast = run_plan(plan, ctrls, vessel, runs=runs, samples=(pred.maneuver, pred.tau),
                            seed=7, control_dt=0.02)

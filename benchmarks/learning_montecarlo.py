@@ -30,6 +30,7 @@ from algorithms.learning import a_priori, batch_update, free_mask
 from algorithms.maneuvers import build_plan, trim_library
 from algorithms.model import PARAM_INDEX, PARAM_NAMES, PlantTerms, load_vessel
 from algorithms.plan_io import parse_plan
+from daemon.progress import status
 from sim.learning_runs import sitl_learning_runs
 
 PLAN = "ecaabaw"
@@ -91,8 +92,9 @@ def learning_montecarlo(
     start_letter, items = parse_plan(PLAN)
     plan = build_plan(items, START, trim_library(vessel, 0.15, np.deg2rad(9.0)),
                       trim_duration=5.0, goal=GOAL, start_letter=start_letter)
-    data = sitl_learning_runs(plan, plan_controllers(vessel, plan), vessel, vessel.W_s,
-                              runs=runs, rate_hz=1.0, seed=seed)
+    with status(f"{runs} learning runs on the plant"):
+        data = sitl_learning_runs(plan, plan_controllers(vessel, plan), vessel, vessel.W_s,
+                                  runs=runs, rate_hz=1.0, seed=seed)
     free = free_mask(list(prior_sd))
     sd = np.zeros(len(PARAM_NAMES))
     for name, value in prior_sd.items():

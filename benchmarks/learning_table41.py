@@ -17,6 +17,7 @@ import argparse
 import numpy as np
 
 from algorithms.learning import information_update, posterior_factor
+from daemon.progress import bar
 
 SCALINGS = (0.1, 1.0, 10.0)
 M, N, W = 2, 10, 1.0
@@ -33,8 +34,10 @@ def mean_alpha(trials: int, seed: int = 41) -> np.ndarray:
     beta = rng.standard_normal(M)
     L0 = np.linalg.cholesky(P0)
     table = np.zeros((len(SCALINGS), len(SCALINGS)))
+    cells = bar(len(SCALINGS) ** 2, f"Table 4.1 cells ({trials} trials each)", "cell")
     for i, s_beta in enumerate(SCALINGS):
         for j, s_p in enumerate(SCALINGS):
+            cells.update(1)
             info0 = np.linalg.inv(s_p * P0)
             alphas = np.empty(trials)
             for k in range(trials):
@@ -46,6 +49,7 @@ def mean_alpha(trials: int, seed: int = 41) -> np.ndarray:
                 trace = float(np.trace(Phi @ P_n @ Phi.T))
                 alphas[k] = posterior_factor(float(error @ error), N * W, trace)
             table[i, j] = alphas.mean()
+    cells.close()
     return table
 
 

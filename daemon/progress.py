@@ -10,9 +10,10 @@ by a thread while the caller blocks.
 from __future__ import annotations
 
 import contextlib
+import math
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 from tqdm import tqdm
 
@@ -24,6 +25,15 @@ def bar(total: float | None, desc: str, unit: str) -> tqdm:
     """A progress bar to ``update`` (or iterate); silent unless stderr is a terminal."""
     return tqdm(total=total, desc=desc, unit=unit, disable=None, leave=False,
                 file=sys.stderr, dynamic_ncols=True)
+
+
+@contextlib.contextmanager
+def simulated(duration_s: float, desc: str) -> Iterator[Callable[[float], None]]:
+    """A bar over 0..``duration_s`` simulated seconds; yields the callback that
+    ``sim.montecarlo.run_plan``'s ``progress`` takes."""
+    seconds = math.ceil(duration_s)
+    with bar(seconds, desc, "s") as shown:
+        yield lambda t: shown.update(min(int(t), seconds) - shown.n)
 
 
 @contextlib.contextmanager

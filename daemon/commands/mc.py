@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 
 from algorithms.error_stats import plan_controllers, predict
 from algorithms.plan_io import format_plan, plan_to_json
@@ -15,7 +14,7 @@ from daemon.commands._shared import (
 )
 from daemon.commands.predict import prediction_json
 from daemon.errors import UserError
-from daemon.progress import bar
+from daemon.progress import simulated
 from sim.montecarlo import run_plan
 from sim.validation import COMPONENTS, compare
 
@@ -45,8 +44,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--dt must be a multiple of the 0.02 s integration step, got {args.dt}")
     scenario, plan = load_scenario_and_plan(args)
     pred = predict(plan, scenario.vessel, dt=args.dt)
-    seconds = math.ceil(plan.duration)
-    with bar(seconds, f"{args.runs} runs, plan time", "s") as shown:
+    with simulated(plan.duration, f"{args.runs} runs, plan time") as progress:
         mc = run_plan(
             plan,
             plan_controllers(scenario.vessel, plan),
@@ -54,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
             runs=args.runs,
             samples=(pred.maneuver, pred.tau),
             seed=args.seed,
-            progress=lambda t: shown.update(min(int(t), seconds) - shown.n),
+            progress=progress,
         )
     print(f"plan {format_plan(plan)}: {args.runs} runs in {mc.wall_time_s:.2f} s")
     print(
