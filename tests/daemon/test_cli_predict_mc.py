@@ -75,7 +75,7 @@ UNSTABLE_VESSEL = (ROOT / "algorithms" / "vessels" / "icebreaker.toml").read_tex
         (BASE, "ecz", "does not parse at 'z'"),
         (BASE + 'vessel = "unstable.toml"\n', "ebb", "LQR design failed"),
         (BASE + 'vessel = "nowhere.toml"\n', "ebb", "cannot read vessel file"),
-        (BASE + "noise_scale = -1\n", "ebb", "noise scale"),
+        (BASE + "noise_scale = -1\n", "ebb", "s.toml: 'noise_scale' must be >= 0, got -1"),
     ],
 )
 def test_bad_input_is_one_clear_line(tmp_path, capsys, scenario, plan, message):
