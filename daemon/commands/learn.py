@@ -25,7 +25,7 @@ import math
 import re
 import sys
 import tomllib
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -219,9 +219,11 @@ def fly_missions(
         prior = posterior.adjusted
 
 
-def parameter_alpha(posterior: Posterior, name: str) -> float:
-    """alpha applied to one parameter: its channel's (the larger of surge/sway for fU, fV)."""
-    return float(np.nanmax(np.where(CHANNEL_MASK[:, PARAM_INDEX[name]], posterior.alpha, np.nan)))
+def parameter_alpha(channel_alpha: Sequence[float] | np.ndarray, name: str) -> float:
+    """alpha (4.118) applied to one parameter: its channel's (the larger of surge/sway for
+    fU, fV), from the per-channel (surge, sway, yaw) alpha of a posterior or a model."""
+    column = CHANNEL_MASK[:, PARAM_INDEX[name]]
+    return float(np.nanmax(np.where(column, np.asarray(channel_alpha, dtype=float), np.nan)))
 
 
 def format_record(record: MissionRecord) -> str:
@@ -236,7 +238,7 @@ def format_record(record: MissionRecord) -> str:
         lines.append(
             f"{head} {name:<5} {record.prior.beta[i]:>9.4g} {record.prior.std[i]:>9.3g} "
             f"{post.adjusted.beta[i]:>9.4g} {post.adjusted.std[i]:>9.3g} "
-            f"{parameter_alpha(post, name):>7.3g} {record.truth[i]:>9.4g}"
+            f"{parameter_alpha(post.alpha, name):>7.3g} {record.truth[i]:>9.4g}"
         )
     lines += [f"{'':>7} refused update, {reason}" for reason in record.refused]
     return "\n".join(lines)

@@ -32,10 +32,10 @@ from pathlib import Path
 
 import numpy as np
 
-from algorithms.learning import CHANNEL_MASK
 from algorithms.model import PARAM_INDEX, PARAM_NAMES
 from algorithms.plan_io import format_probability
 from algorithms.scenario import load_scenario
+from daemon.commands.learn import parameter_alpha
 from daemon.config import CONTROL_RATE_HZ
 from daemon.errors import UserError
 from sim.sitl import MissionFailedError, MissionSummary, fly, sitl_daemon, wait_for
@@ -95,18 +95,11 @@ def summary_lines(s: MissionSummary) -> list[str]:
     lines.append(f"  learned    {learned} (1 sd; the model has learned from {n} "
                  f"mission{'' if n == 1 else 's'} under --out)")
     if s.model.alpha and free:
-        alpha = ", ".join(f"{a:.3g} for {name}" for name, a in
-                          zip(free, parameter_alphas(s.model.alpha, free), strict=True))
+        alpha = ", ".join(f"{parameter_alpha(s.model.alpha, name):.3g} for {name}"
+                          for name in free)
         lines.append(f"  alpha      {alpha} (4.118: 1 when this mission's prediction errors "
                      "were as the model expected; above 1 its sd was widened by sqrt(alpha))")
     return lines
-
-
-def parameter_alphas(channel_alpha: tuple[float, ...], names: list[str]) -> list[float]:
-    """The posterior factor alpha of (4.118) applied to each named parameter: the largest
-    of its channels' (surge, sway, yaw)."""
-    mask = CHANNEL_MASK[:, [PARAM_INDEX[n] for n in names]]
-    return [float(np.max(np.where(column, channel_alpha, 0.0))) for column in mask.T]
 
 
 MISSION_PNG = re.compile(r"mission([0-9]+)\.png")
