@@ -28,6 +28,7 @@ import tomllib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -50,6 +51,9 @@ from algorithms.scenario import Scenario, ScenarioError, load_scenario
 from daemon.errors import UserError
 from daemon.progress import bar
 from sim.learning_runs import PLANT_DT, sitl_learning_runs
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 # ------------------------------------------------------------------------ arguments
 
@@ -250,7 +254,7 @@ TABLE_HEADER = (
 )
 
 
-def plot_missions(records: list[MissionRecord], path: Path):
+def plot_missions(records: list[MissionRecord], path: Path) -> Figure:
     """Estimates after every maneuver with one-sigma bands against the truth (PNG); the
     Figure."""
     from matplotlib.figure import Figure

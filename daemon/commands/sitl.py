@@ -29,16 +29,20 @@ import re
 import signal
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from algorithms.model import PARAM_INDEX, PARAM_NAMES
 from algorithms.plan_io import format_probability
-from algorithms.scenario import load_scenario
+from algorithms.scenario import Scenario, load_scenario
 from daemon.commands.learn import parameter_alpha
 from daemon.config import CONTROL_RATE_HZ
 from daemon.errors import UserError
 from sim.sitl import MissionFailedError, MissionSummary, fly, sitl_daemon, wait_for
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "eccbaw.toml"
 
@@ -113,7 +117,7 @@ def next_mission_number(out: Path) -> int:
     return max(numbers, default=0) + 1
 
 
-def plot_mission(s: MissionSummary, scenario, path: Path):
+def plot_mission(s: MissionSummary, scenario: Scenario, path: Path) -> Figure:
     """The true track, the planned mean path with its one-sigma cross-track envelope, the
     obstacles and the goal of one mission, its outcome in the title (PNG); the Figure."""
     from daemon.plots import plot_flown_mission
