@@ -60,7 +60,7 @@ async def test_sitl_mission_seen_by_mavsdk_and_zenoh_and_logged(tmp_path) -> Non
     while (event := events.get_nowait()) is not None:
         texts.append(event.value.text)
     # a plan from rest on the real actuator: the operator is told it relies on more thrust
-    assert any("exceed the thrust limit 1 " in t for t in texts), texts
+    assert any("exceed the thrust limit of 1 model unit of tau " in t for t in texts), texts
     sent = []
     while (item := on_bus.get_nowait()) is not None:
         sent.append(item.value.t_ns)
