@@ -6,11 +6,23 @@ import argparse
 
 from algorithms.error_stats import plan_controllers, predict
 from algorithms.plan_io import format_plan, plan_to_json
-from daemon.commands._shared import add_scenario_and_plan, load_scenario_and_plan, write_json
+from daemon.commands._shared import (
+    add_scenario_and_plan,
+    check_positive,
+    load_scenario_and_plan,
+    write_json,
+)
 from daemon.commands.predict import prediction_json
 from daemon.errors import UserError
+from daemon.progress import simulated
 from sim.montecarlo import run_plan
 from sim.validation import COMPONENTS, compare
+
+ALONG_NOTE = (
+    "         (a known limit, see the README: the along-track sd is about 1 cm and "
+    "under-predicted\n          on the straights; the cross-track and heading lines are "
+    "the checked ones)")
+"""Printed under the along-track line: that its sd ratio is not a claim of the prediction."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -27,18 +39,21 @@ def run(args: argparse.Namespace) -> int:
     """Run the Monte Carlo, print the agreement with the prediction, write PNG and JSON."""
     if args.runs < 2:
         raise UserError(f"--runs must be at least 2, got {args.runs}")
+    check_positive(args.dt, "--dt", "seconds")
     if not round(args.dt / 0.02, 9).is_integer():
         raise UserError(f"--dt must be a multiple of the 0.02 s integration step, got {args.dt}")
     scenario, plan = load_scenario_and_plan(args)
     pred = predict(plan, scenario.vessel, dt=args.dt)
-    mc = run_plan(
-        plan,
-        plan_controllers(scenario.vessel, plan),
-        scenario.vessel,
-        runs=args.runs,
-        samples=(pred.maneuver, pred.tau),
-        seed=args.seed,
-    )
+    with simulated(plan.duration, f"{args.runs} runs, plan time") as progress:
+        mc = run_plan(
+            plan,
+            plan_controllers(scenario.vessel, plan),
+            scenario.vessel,
+            runs=args.runs,
+            samples=(pred.maneuver, pred.tau),
+            seed=args.seed,
+            progress=progress,
+        )
     print(f"plan {format_plan(plan)}: {args.runs} runs in {mc.wall_time_s:.2f} s")
     print(
         f"thrust saturated {100 * mc.saturated_fraction:.1f}% of commands, servo slew-limited "
@@ -55,6 +70,8 @@ def run(args: argparse.Namespace) -> int:
             f" worst |mean gap|/sd {a.worst_mean_gap:5.2f} at {a.at_time_mean:5.1f} s"
             f" ({a.samples} samples, {a.excluded} near switches left out)"
         )
+        if name == "along":
+            print(ALONG_NOTE)
     if args.json:
         write_json(args.json, {
             "scenario": scenario.name,
