@@ -30,7 +30,6 @@ import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 
-from algorithms.scenario import Scenario
 from daemon import sdnotify
 from daemon.bus import Bus
 from daemon.config import DaemonConfig
@@ -48,10 +47,9 @@ from daemon.messages import (
     Event,
     Health,
     LoopTiming,
-    Mission,
-    Obstacle,
     Severity,
 )
+from daemon.mission_intake import scenario_mission
 from daemon.parameters import ParameterStore
 from daemon.planner_service import PlannerService
 from daemon.recorder import Recorder, RecorderConfig
@@ -70,13 +68,6 @@ def declare_topics(bus: Bus) -> None:
     """Every topic of the daemon, with its type."""
     for name, type_ in {**TOPICS, **INTERNAL_TOPICS}.items():
         bus.topic(name, type_)
-
-
-def scenario_mission(scenario: Scenario) -> Mission:
-    """The Mission message of a scenario file's goal and obstacles."""
-    obstacles = tuple(Obstacle(tuple((float(x), float(y)) for x, y in p.exterior.coords[:-1]))
-                      for p in scenario.obstacles)
-    return Mission(scenario.goal, scenario.goal_tolerance, obstacles, scenario.name)
 
 
 @dataclass

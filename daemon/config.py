@@ -13,12 +13,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from shapely.geometry import Polygon
+
 from algorithms.model import PARAM_INDEX, ModelError, VesselModel, load_vessel
 from algorithms.scenario import Scenario, ScenarioError, load_scenario
 from algorithms.toml_file import read_toml
 from daemon.errors import UserError
 from daemon.mavlink_link import MavlinkConfig, SigningKeyError, load_signing_key
+from daemon.mavlink_mission import MissionConfig
 from daemon.mavlink_streams import DEFAULT_RATES_HZ, Origin
+from daemon.mission_intake import (
+    InvalidMissionError,
+    MissionLimits,
+    check_mission,
+    positioning_coverage,
+    scenario_mission,
+)
 from daemon.parameters import SPECS
 from daemon.zenoh_link import ZenohConfig, ZenohConfigError, session_config
 from drivers.actuators import ActuatorCalibration
@@ -103,6 +113,8 @@ class DaemonConfig:
     state_dir: Path
     log_dir: Path
     health_period_s: float = 1.0
+    mission_limits: MissionLimits = field(default_factory=MissionLimits)
+    """What ground stations and the mission file may send, and where (``[intake]``)."""
     mavlink: MavlinkConfig | None = None
     """The MAVLink link, or None when ``[mavlink] enabled = false``."""
     zenoh: ZenohConfig | None = None
@@ -288,7 +300,31 @@ def _mavlink_url_ok(url: str) -> bool:
             and 0 < int(port) < 65536)
 
 
-def _mavlink(t: _Table, base: Path) -> MavlinkConfig | None:
+def _intake(t: _Table, baseline: Baseline) -> MissionLimits:
+    """Mission limits; the operating area defaults to where the positioning gives fixes."""
+    d = MissionLimits()
+    payload = t.integer("max_payload_bytes", d.max_payload_bytes, 1024, 64 * 2**20)
+    obstacles = t.integer("max_obstacles", d.max_obstacles, 1, 100_000)
+    vertices = t.integer("max_vertices", d.max_vertices, 3, 10_000_000)
+    margin = t.number("obstacle_margin_m", d.obstacle_margin_m, 0.0, 10_000.0)
+    area = positioning_coverage(baseline)
+    t.used.add("area")
+    if "area" in t.data:
+        value = t.data["area"]
+        try:
+            polygon = Polygon([(float(x), float(y)) for x, y in value])
+            ok = polygon.is_valid and polygon.area > 0 and all(
+                map(math.isfinite, polygon.bounds))
+        except (TypeError, ValueError):
+            ok = False
+        if ok:
+            area = polygon
+        else:
+            t._problem("area", value, "a simple polygon of 3 or more [x, y] pairs")
+    return MissionLimits(payload, obstacles, vertices, area, margin)
+
+
+def _mavlink(t: _Table, base: Path, limits: MissionLimits) -> MavlinkConfig | None:
     enabled = t.boolean("enabled", False)
     url = t.string("url", MavlinkConfig.url)
     if not _mavlink_url_ok(url):
@@ -321,10 +357,11 @@ def _mavlink(t: _Table, base: Path) -> MavlinkConfig | None:
     if not enabled:
         return None
     return MavlinkConfig(url=url, baud=baud, system_id=system_id, rates_hz=rates,
-                         signing_key_file=key_file, origin=origin)
+                         signing_key_file=key_file, origin=origin,
+                         mission=MissionConfig(limits=limits))
 
 
-def _zenoh(t: _Table) -> ZenohConfig | None:
+def _zenoh(t: _Table, limits: MissionLimits) -> ZenohConfig | None:
     enabled = t.boolean("enabled", False)
     vehicle_id = t.string("vehicle_id", ZenohConfig.vehicle_id)
     if any(c in vehicle_id for c in "/*$?# "):
@@ -345,7 +382,7 @@ def _zenoh(t: _Table) -> ZenohConfig | None:
         t._problem("connect", [], "a router's endpoint in client mode")
     if not enabled:
         return None
-    return ZenohConfig(vehicle_id, mode, listen, connect, scouting)
+    return ZenohConfig(vehicle_id, mode, listen, connect, scouting, mission_limits=limits)
 
 
 def config_from_dict(data: dict, path: Path) -> DaemonConfig:
@@ -387,6 +424,14 @@ def config_from_dict(data: dict, path: Path) -> DaemonConfig:
     positioning = PositioningConfig(p_port, baseline, g,
                                     p.number("stale_s", 3.0, *_bounds("FS_POS_TMO")))
     p.finish()
+    i = top.table("intake")
+    limits = _intake(i, baseline)
+    i.finish()
+    if mission is not None:
+        try:
+            check_mission(scenario_mission(mission), limits)
+        except InvalidMissionError as exc:
+            problems.append(f"{where}: mission = {top.data['mission']!r} ({exc})")
 
     r = top.table("rc")
     rc = _rc(r)
@@ -424,10 +469,10 @@ def config_from_dict(data: dict, path: Path) -> DaemonConfig:
     paths.finish()
     health_period = top.number("health_period_s", 1.0, 0.1, 60.0)
     m = top.table("mavlink")
-    mavlink = _mavlink(m, base)
+    mavlink = _mavlink(m, base, limits)
     m.finish()
     z = top.table("zenoh")
-    zenoh = _zenoh(z)
+    zenoh = _zenoh(z, limits)
     z.finish()
     top.finish()
     if problems:
@@ -435,7 +480,7 @@ def config_from_dict(data: dict, path: Path) -> DaemonConfig:
     assert vessel is not None
     return DaemonConfig(path, vessel, mission, rate, compass, positioning, rc, actuators,
                         failsafe, prior_std, learning_rate, state_dir, log_dir, health_period,
-                        mavlink, zenoh)
+                        limits, mavlink, zenoh)
 
 
 def load_config(path: str | Path) -> DaemonConfig:

@@ -20,7 +20,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -28,12 +28,16 @@ from pymavlink.dialects.v20 import common as mavlink
 from daemon.bus import Bus
 from daemon.mavlink_streams import Origin
 from daemon.messages import Mission, Obstacle
-from daemon.mission_intake import InvalidMissionError, check_mission, submit_mission
+from daemon.mission_intake import (
+    InvalidMissionError,
+    MissionLimits,
+    check_mission,
+    submit_mission,
+)
 from daemon.vehicle_commands import CommandChannel
 
 log = logging.getLogger(__name__)
 
-MAX_FENCE_ITEMS = 500
 LOCAL_FRAMES = frozenset({mavlink.MAV_FRAME_LOCAL_NED})
 GLOBAL_FRAMES = frozenset({
     mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
@@ -44,6 +48,7 @@ INVALID_KIND_RESULT = {
     "vertices": mavlink.MAV_MISSION_INVALID_PARAM1,
     "polygon": mavlink.MAV_MISSION_INVALID,
     "goal": mavlink.MAV_MISSION_INVALID_PARAM5_X,
+    "size": mavlink.MAV_MISSION_NO_SPACE,
 }
 
 
@@ -167,6 +172,7 @@ class MissionConfig:
     retries: int = 4
     default_tolerance_m: float = 0.5
     command_timeout_s: float = 2.0
+    limits: MissionLimits = field(default_factory=MissionLimits)
 
 
 class MissionProtocol:
@@ -253,9 +259,10 @@ class MissionProtocol:
                 raise UploadRefusedError(mavlink.MAV_MISSION_NO_SPACE,
                               f"{count} items: the vehicle takes one goal waypoint "
                               "(the planner chooses the route)")
-            if mission_type == mavlink.MAV_MISSION_TYPE_FENCE and count > MAX_FENCE_ITEMS:
-                raise UploadRefusedError(mavlink.MAV_MISSION_NO_SPACE,
-                              f"{count} fence items, at most {MAX_FENCE_ITEMS}")
+            limit = self.config.limits.max_vertices
+            if mission_type == mavlink.MAV_MISSION_TYPE_FENCE and count > limit:
+                raise UploadRefusedError(mavlink.MAV_MISSION_NO_SPACE, f"{count} fence items "
+                                         f"refused: at most {limit} (intake.max_vertices)")
             if mission_type not in (mavlink.MAV_MISSION_TYPE_MISSION,
                                     mavlink.MAV_MISSION_TYPE_FENCE):
                 raise UploadRefusedError(mavlink.MAV_MISSION_UNSUPPORTED,
@@ -301,7 +308,7 @@ class MissionProtocol:
             assert obstacles is not None
             candidate = Mission((0.0, 0.0), 1.0, obstacles)
             try:
-                check_mission(candidate)
+                check_mission(candidate, self.config.limits)
             except InvalidMissionError as exc:
                 if exc.kind != "goal":
                     self._refuse(sender, mission_type, INVALID_KIND_RESULT[exc.kind], str(exc))
@@ -321,7 +328,7 @@ class MissionProtocol:
                 obstacles = current.obstacles if current is not None else self._fence_without_goal
         mission = Mission(xy, tolerance, obstacles, source="mavlink")
         try:
-            check_mission(mission)
+            check_mission(mission, self.config.limits)
         except InvalidMissionError as exc:
             result = INVALID_KIND_RESULT[exc.kind]
             if exc.kind == "goal" and mission_type == mavlink.MAV_MISSION_TYPE_FENCE:
@@ -329,7 +336,7 @@ class MissionProtocol:
             self._refuse(sender, mission_type, result, str(exc))
             return
         reply = await submit_mission(self.bus, self.commands, mission,
-                                     self.config.command_timeout_s)
+                                     self.config.command_timeout_s, self.config.limits)
         if not reply.accepted:
             self._refuse(sender, mission_type, mavlink.MAV_MISSION_DENIED, reply.reason)
             return

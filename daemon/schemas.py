@@ -191,6 +191,8 @@ def decode(cls: type[T], payload: bytes | str) -> T:
         data = json.loads(payload)
     except (ValueError, UnicodeDecodeError) as exc:
         raise PayloadError(f"not JSON ({exc})") from None
+    except RecursionError:  # json.loads raises it, not ValueError, on deep nesting
+        raise PayloadError("not accepted: JSON nested deeper than the decoder allows") from None
     return from_dict(cls, data)
 
 

@@ -11,7 +11,12 @@
   (ParameterRequest); the reply is a CommandReply saying accepted or why not. A command
   key with a wildcard (``usv/*/cmd/arm``) is refused: a command names one vehicle.
 
-Payloads are ``daemon.schemas`` JSON. zenoh has no asyncio API: its callbacks run on zenoh
+Payloads are ``daemon.schemas`` JSON. Every command gets a reply: a payload over its limit
+(``MissionLimits.max_payload_bytes`` for a mission, ``COMMAND_PAYLOAD_BYTES`` for the others)
+is refused unread, a mission is decoded and checked in a worker thread
+(``daemon.mission_intake``), and a handler that fails answers with what went wrong.
+
+zenoh has no asyncio API: its callbacks run on zenoh
 threads and only hand the query to the event loop (``call_soon_threadsafe``), where it is
 answered; the session is closed on every exit path, because an open callback queryable
 hangs interpreter exit. Default network: peer mode on loopback (listening on
@@ -26,7 +31,7 @@ import contextlib
 import json
 import logging
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import zenoh
@@ -44,7 +49,7 @@ from daemon.messages import (
     PlanMessage,
     VehicleState,
 )
-from daemon.mission_intake import submit_mission
+from daemon.mission_intake import MissionLimits, payload_refusal, submit_mission
 from daemon.parameters import PARAMETERS, ParameterError, ParameterStore
 from daemon.schemas import PayloadError, decode, encode
 from daemon.telemetry_messages import (
@@ -64,6 +69,9 @@ PUBLISHED: tuple[str, ...] = ("state", "mode", "health", "events", "plan", "prog
                               "model", "mission")
 QUERYABLES: tuple[str, ...] = ("status", "params", "model", "plan", "cmd/**")
 LAST_EVENTS = 10
+COMMAND_PAYLOAD_BYTES = 4096
+"""The largest payload of a command other than ``cmd/mission`` (a mode request is ~40 bytes);
+a mission's is ``MissionLimits.max_payload_bytes``."""
 
 
 class ZenohConfigError(UserError):
@@ -81,6 +89,7 @@ class ZenohConfig:
     multicast_scouting: bool = False
     command_timeout_s: float = 2.0
     plan_timeout_s: float = 120.0
+    mission_limits: MissionLimits = field(default_factory=MissionLimits)
 
     def __post_init__(self) -> None:
         vid = self.vehicle_id
@@ -140,7 +149,7 @@ class ZenohLink:
             for name in QUERYABLES:
                 session.declare_queryable(
                     f"{self.prefix}/{name}",
-                    lambda query, n=name: loop.call_soon_threadsafe(self._answer, query, n))
+                    lambda query, n=name: self._received(loop, query, n))
             log.info("zenoh session for %s open", self.prefix)
             async with asyncio.TaskGroup() as tg:
                 for name in PUBLISHED:
@@ -163,7 +172,19 @@ class ZenohLink:
             publisher.put(encode(value))
             self.published += 1
 
-    def _answer(self, query: zenoh.Query, name: str) -> None:
+    def _received(self, loop: asyncio.AbstractEventLoop, query: zenoh.Query, name: str) -> None:
+        """On the zenoh thread: copy the payload out unless it is over the limit (then only
+        its size goes on), and hand the query to the loop thread."""
+        payload = query.payload
+        size = 0 if payload is None else len(payload)
+        limit = (self.config.mission_limits.max_payload_bytes
+                 if name == "cmd/**" and str(query.key_expr).endswith("/cmd/mission")
+                 else COMMAND_PAYLOAD_BYTES)
+        data = b"" if payload is None or size > limit else payload.to_bytes()
+        loop.call_soon_threadsafe(self._answer, query, name, data, size)
+
+    def _answer(self, query: zenoh.Query, name: str, payload: bytes = b"",
+                size: int = 0) -> None:
         """Answer a query on the loop thread (commands finish in a task)."""
         if name == "cmd/**":
             key = str(query.key_expr)
@@ -172,17 +193,21 @@ class ZenohLink:
                 query.reply_err(b"a command must name one vehicle and one command")
                 query.drop()
                 return
-            task = asyncio.get_running_loop().create_task(self._command(query, command))
+            task = asyncio.get_running_loop().create_task(
+                self._command(query, command, payload, size))
             self._tasks.add(task)
             task.add_done_callback(self._tasks.discard)
             return
         try:
-            payload = self._snapshot(name)
-            if payload is None:
+            snapshot = self._snapshot(name)
+            if snapshot is None:
                 query.reply_err(f"no {name} yet".encode())
             else:
-                query.reply(f"{self.prefix}/{name}", payload)
+                query.reply(f"{self.prefix}/{name}", snapshot)
             self.queries_answered += 1
+        except Exception as exc:  # every query gets an answer, whatever went wrong
+            log.exception("zenoh query %s failed", name)
+            query.reply_err(f"{name} failed: {type(exc).__name__}: {exc}".encode())
         finally:
             query.drop()
 
@@ -217,23 +242,36 @@ class ZenohLink:
             last_events=tuple(self._events),
         )
 
-    async def _command(self, query: zenoh.Query, command: str) -> None:
+    async def _command(self, query: zenoh.Query, command: str, payload: bytes,
+                       size: int) -> None:
+        """Execute and reply: every command gets a reply, refused with the reason when its
+        handling failed."""
         try:
-            payload = b"" if query.payload is None else query.payload.to_bytes()
-            reply = await self._execute(command, payload)
+            try:
+                reply = await self._execute(command, payload, size)
+            except Exception as exc:
+                log.exception("zenoh command %s failed", command)
+                reply = Reply(False, f"{command} not handled: {type(exc).__name__}: {exc}")
             query.reply(f"{self.prefix}/cmd/{command}",
                         encode(CommandReply(command, reply.accepted, reply.reason)))
             self.queries_answered += 1
         finally:
             query.drop()
 
-    async def _execute(self, command: str, payload: bytes) -> Reply:
+    async def _execute(self, command: str, payload: bytes, size: int) -> Reply:
         timeout = self.config.command_timeout_s
         source = "zenoh"
+        limits = self.config.mission_limits
         try:
             if command == "mission":
-                mission = decode(Mission, payload)
-                return await submit_mission(self.bus, self.commands, mission, timeout)
+                refusal = payload_refusal(size, limits)
+                if refusal is not None:
+                    return Reply(False, refusal)
+                mission = await asyncio.to_thread(decode, Mission, payload)  # off the loop
+                return await submit_mission(self.bus, self.commands, mission, timeout, limits)
+            if size > COMMAND_PAYLOAD_BYTES:
+                return Reply(False, f"{command} payload of {size:,} bytes refused unread: at "
+                                    f"most {COMMAND_PAYLOAD_BYTES:,} bytes")
             if command == "mode":
                 request = SetMode(decode(ModeRequest, payload).mode, source)
             elif command == "arm":

@@ -83,13 +83,18 @@ class ScaledClock:
 
 
 def scenario_baseline(scenario: Scenario) -> Baseline:
-    """Two pilots 2 m beyond the mission area's +Y edge, facing it, spanning it in X."""
+    """Two pilots 2 m beyond the mission area's +Y edge, facing it, spanning it in X, but
+    no wider than keeps every point of the scenario within 95% of their range."""
     pts = [scenario.start[:2], np.array(scenario.goal)]
     for poly in scenario.obstacles:
         pts += [np.array(c) for c in poly.exterior.coords]
     pts = np.array(pts)
     y = float(pts[:, 1].max()) + 2.0
-    a, b = (float(pts[:, 0].max()) + 1.5, y), (float(pts[:, 0].min()) - 1.5, y)
+    x0, x1 = float(pts[:, 0].min()), float(pts[:, 0].max())
+    centre, reach = 0.5 * (x0 + x1), 0.95 * Baseline().max_range_m
+    in_range = np.sqrt(np.maximum(reach**2 - (y - pts[:, 1]) ** 2, 0.0)) - abs(pts[:, 0] - centre)
+    half = max(min(0.5 * (x1 - x0) + 1.5, float(in_range.min())), 0.5)
+    a, b = (centre + half, y), (centre - half, y)
     return Baseline(ids=(1, 2), positions=(a, b), water_side="left")
 
 
