@@ -16,16 +16,21 @@ coefficients live in the vessel file's `[plant]` table (see `vessels/icebreaker.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
-from algorithms.toml_file import parse_toml, read_toml
+from algorithms.toml_file import check_keys, parse_toml, read_toml
 
 PARAM_NAMES: tuple[str, ...] = ("a11", "b1", "a22", "a23", "b2", "a32", "a33", "b3", "fU", "fV")
 """Order of the parameter vector beta (thesis 4.4)."""
+
+TABLES = ("name", "parameters", "noise", "plant", "limits", "control")
+"""The top-level keys of a vessel file."""
+NOISE_KEYS = ("process_variance", "process_sample_rate_hz", "sensor_variance")
+LIMIT_KEYS = ("thrust_max", "azimuth_max_deg", "azimuth_rate_deg_s")
 
 N_PARAMS = len(PARAM_NAMES)
 PARAM_INDEX: dict[str, int] = {name: i for i, name in enumerate(PARAM_NAMES)}
@@ -196,6 +201,13 @@ def _matrix3(table: dict, key: str, where: str) -> np.ndarray:
 
 def vessel_from_dict(data: dict, where: str = "vessel") -> VesselModel:
     """Build a vessel from the parsed contents of a vessel file, validating every key."""
+    check_keys(data, TABLES, where, ModelError)
+    for table, keys in (("parameters", PARAM_NAMES), ("noise", NOISE_KEYS),
+                        ("plant", [f.name for f in fields(PlantTerms)]), ("limits", LIMIT_KEYS),
+                        ("control", [f.name for f in fields(ControlWeights)])):
+        if not isinstance(data.get(table, {}), dict):
+            raise ModelError(f"{where}: '{table}' must be a table [{table}]")
+        check_keys(data.get(table, {}), keys, where, ModelError, table)
     try:
         params = data["parameters"]
     except KeyError:
@@ -203,9 +215,6 @@ def vessel_from_dict(data: dict, where: str = "vessel") -> VesselModel:
     missing = [name for name in PARAM_NAMES if name not in params]
     if missing:
         raise ModelError(f"{where}: [parameters] is missing {', '.join(missing)}")
-    unknown = sorted(set(params) - set(PARAM_NAMES))
-    if unknown:
-        raise ModelError(f"{where}: [parameters] has unknown keys {', '.join(unknown)}")
     try:
         beta = np.array([float(params[name]) for name in PARAM_NAMES])
     except (TypeError, ValueError) as exc:
@@ -229,9 +238,6 @@ def vessel_from_dict(data: dict, where: str = "vessel") -> VesselModel:
     except ModelError as exc:
         raise ModelError(f"{where} {exc}") from None
     ctl = data.get("control", {})
-    unknown_ctl = sorted(set(ctl) - {"q_position", "q_velocity", "r"})
-    if unknown_ctl:
-        raise ModelError(f"{where}: [control] has unknown keys {', '.join(unknown_ctl)}")
     return VesselModel(
         name=str(data.get("name", where)),
         control=ControlWeights(**ctl),

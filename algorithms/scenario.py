@@ -32,7 +32,12 @@ from shapely.geometry import Polygon
 
 from algorithms.maneuvers import Plan, PlanItem, Trim, build_plan, trim_library
 from algorithms.model import PARAM_INDEX, ActuatorLimits, ModelError, VesselModel, load_vessel
-from algorithms.toml_file import read_toml
+from algorithms.toml_file import check_keys, read_toml
+
+KEYS = ("name", "vessel", "noise_scale", "start", "goal", "goal_tolerance", "nominal_speed",
+        "nominal_yaw_rate_deg", "trim_duration", "mean_force", "actuator", "obstacles")
+"""The keys of a scenario file; any other is an error (with the nearest of these)."""
+OBSTACLE_KEYS = ("polygon",)
 
 
 class ScenarioError(ValueError):
@@ -96,6 +101,8 @@ def _point(data: dict, key: str, where: str, size: int) -> np.ndarray:
 
 def _polygon(entry: object, k: int, where: str) -> Polygon:
     label = f"{where}: obstacle {k}"
+    if isinstance(entry, dict):
+        check_keys(entry, OBSTACLE_KEYS, where, ScenarioError, f"obstacles[{k}]")
     if not isinstance(entry, dict) or "polygon" not in entry:
         raise ScenarioError(f"{label}: needs a 'polygon' list of [x, y] vertices")
     try:
@@ -112,6 +119,7 @@ def _polygon(entry: object, k: int, where: str) -> Polygon:
 
 def scenario_from_dict(data: dict, where: str, base: Path) -> Scenario:
     """Validate parsed scenario data; vessel paths are resolved relative to ``base``."""
+    check_keys(data, KEYS, where, ScenarioError)
     vessel_ref = data.get("vessel", "icebreaker")
     if not isinstance(vessel_ref, str):
         raise ScenarioError(f"{where}: 'vessel' must be a name or a path")

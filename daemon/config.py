@@ -17,7 +17,7 @@ from shapely.geometry import Polygon
 
 from algorithms.model import PARAM_INDEX, ModelError, VesselModel, load_vessel
 from algorithms.scenario import Scenario, ScenarioError, load_scenario
-from algorithms.toml_file import read_toml
+from algorithms.toml_file import read_toml, unknown_keys
 from daemon.errors import UserError
 from daemon.mavlink_link import MavlinkConfig, SigningKeyError, load_signing_key
 from daemon.mavlink_mission import MissionConfig
@@ -211,8 +211,8 @@ class _Table:
         return pts
 
     def finish(self) -> None:
-        for key in sorted(set(self.data) - self.used):
-            self._problem(key, self.data[key], "no such key")
+        """A problem per key that no reader asked for (with the nearest one asked for)."""
+        self.problems.extend(unknown_keys(self.data, self.used, self.where, self.path))
 
 
 def _bounds(parameter: str) -> tuple[float, float]:
@@ -451,11 +451,9 @@ def config_from_dict(data: dict, path: Path) -> DaemonConfig:
     prior_t = learning.table("prior_std")
     prior_std = {}
     for name in list(prior_t.data):
-        if name not in PARAM_INDEX:
-            prior_t._problem(name, prior_t.data[name], f"a parameter name {tuple(PARAM_INDEX)}")
-            prior_t.used.add(name)
-            continue
-        prior_std[name] = prior_t.number(name, 0.01, 0.0, lo_open=True)
+        if name in PARAM_INDEX:
+            prior_std[name] = prior_t.number(name, 0.01, 0.0, lo_open=True)
+    prior_t.used.update(PARAM_INDEX)
     prior_t.finish()
     learning_rate = learning.number("rate_hz", 1.0, 0.0, 10.0, lo_open=True)
     if learning_rate > rate or not math.isclose(rate / learning_rate, round(rate / learning_rate)):

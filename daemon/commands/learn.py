@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import math
 import re
-import tomllib
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -46,6 +45,7 @@ from algorithms.maneuvers import PlanError, PlanItem, build_plan, trim_library
 from algorithms.model import PARAM_INDEX, PARAM_NAMES, ModelError, VesselModel
 from algorithms.plan_io import read_plan_argument
 from algorithms.scenario import Scenario, ScenarioError, load_scenario
+from algorithms.toml_file import check_keys, read_toml
 from daemon.errors import UserError
 from sim.learning_runs import PLANT_DT, sitl_learning_runs
 
@@ -114,19 +114,14 @@ def parse_learn(text: str) -> dict[str, float]:
 
 def read_truth(path: Path, vessel: VesselModel) -> np.ndarray:
     """The true beta: the scenario vessel's, with the ``[parameters]`` of a truth file."""
-    try:
-        data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise UserError(f"cannot read truth file {path}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise UserError(f"truth file {path}: not valid TOML ({exc})") from None
+    data = read_toml(Path(path), "truth", UserError)
+    check_keys(data, ("parameters",), f"truth file {path}", UserError)
     params = data.get("parameters")
     if not isinstance(params, dict) or not params:
         raise UserError(f"truth file {path}: needs a [parameters] table")
+    check_keys(params, PARAM_INDEX, f"truth file {path}", UserError, "parameters")
     beta = vessel.beta.copy()
     for name, value in params.items():
-        if name not in PARAM_INDEX:
-            raise UserError(f"truth file {path}: unknown parameter '{name}'")
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise UserError(f"truth file {path}: '{name}' must be a number")
         beta[PARAM_INDEX[name]] = float(value)
