@@ -6,34 +6,91 @@ into bus messages (``heading``, ``position``, ``rc``, ``actuator_output``) and a
 command the control loop publishes becomes the driver's command, and the driver falls back
 to zero thrust by itself when commands stop (its command timeout). Every driver stamps its
 data with the daemon's clock.
+
+A missing or silent device is an expected condition, not a crash: each task is watched
+(``watch``), so its status reaches ``health`` (and from there zenoh's ``health`` and
+MAVLink's SYS_STATUS) every second even when it sends nothing, and each problem is one event
+(the log, zenoh ``events``, MAVLink STATUSTEXT) naming the device and port when it starts,
+changes or ends ("compass on /dev/ttyS0: no such port; retrying"). The drivers retry with
+backoff; a TCM2 that does not answer its start-up commands is retried here.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+from collections.abc import Awaitable, Callable
 
 from daemon.bus import Bus
 from daemon.config import DaemonConfig
 from daemon.messages import (
     ActuatorFeedback,
     DriverStatus,
+    Event,
     HeadingMeasurement,
     PositionFix,
     RcInput,
+    Severity,
 )
 from drivers.actuators import ActuatorDriver, ActuatorOutput, SysfsPwmOutput, maestro_output
 from drivers.common import DriverHealth
 from drivers.positioning import PositioningDriver, PositionMeasurement
 from drivers.rc import SBUS_BAUDRATE, PpmStreamDecoder, RcReceiver, RcState, SbusStreamDecoder
 from drivers.serial_link import SerialLink
-from drivers.tcm2 import CompassMeasurement, Tcm2Driver
+from drivers.tcm2 import CompassMeasurement, Tcm2ConfigurationError, Tcm2Driver
+
+WATCH_PERIOD_S = 1.0
+COMPASS_RETRY_S = (1.0, 30.0)
+"""Backoff between start-up attempts of a TCM2 that does not answer: first, largest."""
+
+
+def problem(health: DriverHealth) -> str | None:
+    """What keeps a device from working, one line; "" while it works, None while it starts
+    (nothing to say yet)."""
+    if health.state == "starting":  # a driver that failed before its link opened says why
+        return None if health.connected or not health.last_error else health.last_error
+    if health.state == "ok":
+        return ""
+    if health.state == "stalled":
+        return "port open but silent (check power, wiring and baud rate)"
+    return health.last_error or health.state
 
 
 def _status(bus: Bus, health: DriverHealth) -> None:
     bus["driver_status"].publish(DriverStatus(
         health.name, health.connected, health.state, health.rate_hz, health.last_good_ns,
-        health.checksum_errors, health.resyncs, health.dropped_frames, health.reconnects))
+        health.checksum_errors, health.resyncs, health.dropped_frames, health.reconnects,
+        problem(health) or ""))
+
+
+async def watch(bus: Bus, port: str, health: DriverHealth) -> None:
+    """Publish the device's status every period, and an event when its problem starts,
+    changes or ends (see the module docstring)."""
+    reported = ""
+    while True:
+        _status(bus, health)
+        now = problem(health)
+        if now is not None and now != reported:
+            what = f"{health.name} on {port}"
+            if now:
+                event = Event(bus.clock.now_ns(), Severity.WARNING, "devices",
+                              f"{what}: {now.removeprefix(f'{port}: ')}; retrying")
+            else:
+                event = Event(bus.clock.now_ns(), Severity.INFO, "devices", f"{what}: working")
+            bus["events"].publish(event)
+            reported = now
+        await bus.clock.sleep(WATCH_PERIOD_S)
+
+
+async def _watched(bus: Bus, port: str, health: DriverHealth, run: Awaitable[None]) -> None:
+    """Await the device task ``run`` with ``watch`` beside it."""
+    watcher = asyncio.create_task(watch(bus, port, health))
+    try:
+        await run
+    finally:
+        watcher.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await watcher
 
 
 async def compass_task(bus: Bus, config: DaemonConfig) -> None:
@@ -43,8 +100,24 @@ async def compass_task(bus: Bus, config: DaemonConfig) -> None:
         bus["heading"].publish(HeadingMeasurement(m.t_ns, m.psi, m.pitch, m.roll))
         _status(bus, health)
 
-    await Tcm2Driver(config.compass.port, publish, frame=config.compass.frame,
-                     clock=bus.clock.now_ns).run()
+    port, health = config.compass.port, DriverHealth("compass")
+    await _watched(bus, port, health, _compass_attempts(bus, lambda: Tcm2Driver(
+        port, publish, frame=config.compass.frame, clock=bus.clock.now_ns, health=health)))
+
+
+async def _compass_attempts(bus: Bus, driver: Callable[[], Tcm2Driver]) -> None:
+    """Run the compass driver, starting it again with backoff while start-up is not answered
+    (a missing port stays the serial link's "disconnected")."""
+    backoff = COMPASS_RETRY_S[0]
+    while True:
+        tcm2 = driver()
+        try:
+            await tcm2.run()
+        except Tcm2ConfigurationError as exc:
+            if tcm2.health.state != "disconnected":
+                tcm2.health.state, tcm2.health.last_error = "no_answer", str(exc)
+        await bus.clock.sleep(backoff)
+        backoff = min(2 * backoff, COMPASS_RETRY_S[1])
 
 
 async def positioning_task(bus: Bus, config: DaemonConfig) -> None:
@@ -57,8 +130,9 @@ async def positioning_task(bus: Bus, config: DaemonConfig) -> None:
         _status(bus, health)
 
     cfg = config.positioning
-    await PositioningDriver(cfg.port, publish, baseline=cfg.baseline, grammar_name=cfg.grammar,
-                            clock=bus.clock.now_ns).run()
+    driver = PositioningDriver(cfg.port, publish, baseline=cfg.baseline,
+                               grammar_name=cfg.grammar, clock=bus.clock.now_ns)
+    await _watched(bus, cfg.port, driver.health, driver.run())
 
 
 async def rc_task(bus: Bus, config: DaemonConfig) -> None:
@@ -78,8 +152,9 @@ async def rc_task(bus: Bus, config: DaemonConfig) -> None:
     else:
         link = SerialLink(cfg.port, 115_200, health=health)
         decoder = PpmStreamDecoder()
-    await RcReceiver(link, decoder, cfg.config, health=health, publish=publish,
-                     clock=bus.clock.now_ns, sleep=bus.clock.sleep).run()
+    await _watched(bus, cfg.port, health, RcReceiver(
+        link, decoder, cfg.config, health=health, publish=publish, clock=bus.clock.now_ns,
+        sleep=bus.clock.sleep).run())
 
 
 def actuator_driver(bus: Bus, config: DaemonConfig) -> ActuatorDriver:
@@ -114,8 +189,10 @@ async def actuator_task(bus: Bus, config: DaemonConfig) -> None:
             driver.command(cmd.throttle, cmd.azimuth)
 
     follower = asyncio.create_task(follow())
+    cfg = config.actuators
+    port = cfg.port if cfg.backend == "maestro" else f"{cfg.sysfs_root}/pwmchip{cfg.chip}"
     try:
-        await driver.run()
+        await _watched(bus, port, driver.health, driver.run())
     finally:
         follower.cancel()
         with contextlib.suppress(asyncio.CancelledError):

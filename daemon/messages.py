@@ -83,6 +83,8 @@ class DriverStatus:
     resyncs: int = 0
     dropped_frames: int = 0
     reconnects: int = 0
+    detail: str = ""
+    """What keeps the device from working, one line naming its port ("" while it works)."""
 
 
 @dataclass(frozen=True)

@@ -541,7 +541,7 @@ class RcReceiver:
                 self.health.rate_hz = 0.0
                 if self.health.state not in LINK_STATES:  # "disconnected" says more
                     self.health.state = "signal_lost"
-                self.health.last_error = loss.value
+                    self.health.last_error = loss.value
                 self._set(RcState(now, loss, detail=detail))
 
     def _count_decoder_errors(self) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import errno
 import select
 
 import serial
@@ -16,6 +17,20 @@ import serial
 from drivers.common import LINK_STATES, DriverHealth
 
 _READ_CHUNK = 4096
+_OPEN_FAILURES = {
+    errno.ENOENT: "no such port",
+    errno.ENODEV: "no such port",
+    errno.ENXIO: "no such port",
+    errno.EACCES: "permission denied (the daemon's user needs the port's group, e.g. dialout)",
+    errno.EPERM: "permission denied (the daemon's user needs the port's group, e.g. dialout)",
+    errno.EBUSY: "busy (another program has it open)",
+}
+
+
+def open_failure(exc: BaseException) -> str:
+    """Why a port did not open, in a few words (pyserial keeps the OS errno)."""
+    reason = _OPEN_FAILURES.get(getattr(exc, "errno", None) or 0)
+    return reason if reason is not None else str(exc)
 
 
 class SerialLink:
@@ -130,7 +145,7 @@ class SerialLink:
         except (serial.SerialException, OSError, ValueError) as exc:
             self.health.connected = False
             self.health.state = "disconnected"
-            self.health.last_error = f"open {self.port}: {exc}"
+            self.health.last_error = f"{self.port}: {open_failure(exc)}"
             self._next_attempt = loop.time() + self._backoff_s
             self._backoff_s = min(2 * self._backoff_s, self._backoff_max_s)
             return

@@ -288,8 +288,10 @@ class Tcm2Driver:
         stall_timeout_s: float = 0.5,
         clock: Callable[[], int] = time.monotonic_ns,
         name: str = "compass",
+        health: DriverHealth | None = None,
     ) -> None:
-        self.health = DriverHealth(name)
+        """``health`` carries one record across restarts of the driver (else a new one)."""
+        self.health = health or DriverHealth(name)
         self.link = SerialLink(port, BAUDRATE, health=self.health, stall_timeout_s=stall_timeout_s)
         self._publish = publish
         self._frame = frame or HeadingFrame()
@@ -328,13 +330,14 @@ class Tcm2Driver:
             async with asyncio.timeout(self._reply_timeout_s):
                 reply = await self._replies.get()
         except (TimeoutError, ConnectionError) as exc:
+            detail = f": {exc}" if str(exc) else ""
             raise Tcm2ConfigurationError(
-                f"TCM2 on {self.link.port} did not answer {command!r} within "
-                f"{self._reply_timeout_s} s (check power, wiring and 9600 8N1): {exc or 'timeout'}"
-            ) from exc
+                f"{self.link.port}: TCM2 did not answer {command!r} within "
+                f"{self._reply_timeout_s:g} s (check power, wiring and 9600 8N1){detail}"
+            ) from None
         if reply.error is not None:
             raise Tcm2ConfigurationError(
-                f"TCM2 on {self.link.port} refused {command!r}: E{int(reply.error):03X}"
+                f"{self.link.port}: TCM2 refused {command!r}: E{int(reply.error):03X}"
             )
 
     async def _read_forever(self) -> None:

@@ -1,0 +1,98 @@
+"""The daemon without its devices: one line per device naming it, its port and why, retried,
+in ``health`` (zenoh's health topic, MAVLink SYS_STATUS) and as an event (the log, STATUSTEXT);
+no task crashes and no traceback."""
+
+from __future__ import annotations
+
+import asyncio
+import errno
+import logging
+import os
+from pathlib import Path
+
+import pytest
+import serial
+from pymavlink.dialects.v20 import common as mavlink
+
+from daemon.app import Supervised, declare_topics, health_task, supervise
+from daemon.bus import Bus
+from daemon.config import load_config
+from daemon.devices import actuator_task, compass_task, positioning_task, rc_task
+from daemon.mavlink_streams import STREAMS, BusView
+from daemon.messages import Health, Severity
+from daemon.schemas import decode, encode
+from drivers.common import DriverHealth
+from drivers.serial_link import SerialLink
+
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "usv.toml"
+
+
+@pytest.mark.asyncio
+async def test_missing_and_silent_devices_are_one_line_each_and_visible_in_health(
+        tmp_path, caplog) -> None:
+    master, slave = os.openpty()  # a port that exists, with no compass behind it
+    silent = os.ttyname(slave)
+    ports = {"/dev/ttyS0": silent, "/dev/ttyS1": str(tmp_path / "ttyS1"),
+             "/dev/ttyS2": str(tmp_path / "ttyS2"), "/sys/class/pwm": str(tmp_path / "pwm")}
+    text = EXAMPLE.read_text()
+    for old, new in ports.items():
+        text = text.replace(f'"{old}"', f'"{new}"')
+    (tmp_path / "usv.toml").write_text(text)
+    config = load_config(tmp_path / "usv.toml")
+    bus = Bus()
+    bus.bind_loop(asyncio.get_running_loop())
+    declare_topics(bus)
+    events = bus["events"].subscribe(256)
+    tasks = [asyncio.create_task(supervise(bus, Supervised(name, lambda t=task: t(bus, config))))
+             for name, task in (("compass", compass_task), ("positioning", positioning_task),
+                                ("rc", rc_task), ("actuators", actuator_task))]
+    tasks.append(asyncio.create_task(health_task(bus, 0.5)))
+    caplog.set_level(logging.DEBUG)
+    try:
+        await asyncio.sleep(3.5)
+    finally:
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        os.close(master)
+        os.close(slave)
+    texts = []
+    while (item := events.get_nowait()) is not None:
+        texts.append((item.value.severity, item.value.text))
+    assert sorted(texts) == sorted([
+        (Severity.WARNING, f"compass on {silent}: TCM2 did not answer 'h' within 1 s (check "
+                           "power, wiring and 9600 8N1); retrying"),
+        (Severity.WARNING, f"positioning on {tmp_path / 'ttyS1'}: no such port; retrying"),
+        (Severity.WARNING, f"rc on {tmp_path / 'ttyS2'}: no such port; retrying"),
+        (Severity.WARNING, f"actuators on {tmp_path / 'pwm' / 'pwmchip0'}: FileNotFoundError: "
+                           f"no PWM chip at {tmp_path / 'pwm' / 'pwmchip0'}; retrying"),
+    ]), texts  # one each: no supervisor restarts, no repeats while retrying
+    assert not [r for r in caplog.records if r.exc_info], "a traceback was logged"
+
+    health = decode(Health, encode(bus["health"].latest.value))  # as zenoh carries it
+    details = {d.name: d.detail for d in health.drivers}
+    assert details["positioning"] == f"{tmp_path / 'ttyS1'}: no such port"
+    assert details["rc"] == f"{tmp_path / 'ttyS2'}: no such port"
+    assert "TCM2 did not answer" in details["compass"] and details["actuators"]
+    (status,) = STREAMS[mavlink.MAVLINK_MSG_ID_SYS_STATUS](
+        mavlink.MAVLink(None), BusView(bus, None), 0)
+    sensors = (mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+               | mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+               | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+    assert status.onboard_control_sensors_present == sensors
+    assert status.onboard_control_sensors_health & sensors == 0
+
+
+@pytest.mark.asyncio
+async def test_permission_denied_is_named(monkeypatch) -> None:
+    def refuse(port: str, **settings: object) -> None:
+        raise serial.SerialException(errno.EACCES, f"could not open port {port}: [Errno 13] "
+                                                   f"Permission denied: '{port}'")
+
+    monkeypatch.setattr(serial, "Serial", refuse)
+    health = DriverHealth("rc")
+    link = SerialLink("/dev/ttyS2", 100_000, health=health)
+    with pytest.raises(ConnectionError):
+        await link.write(b"x")
+    assert health.state == "disconnected" and health.last_error == (
+        "/dev/ttyS2: permission denied (the daemon's user needs the port's group, e.g. dialout)")
