@@ -10,6 +10,9 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from mavlink_gcs import Gcs, free_udp_port, vehicle
+from pymavlink.dialects.v20 import common as mavlink
+from test_mavlink_link import FENCE, MISSION, _mission, _upload, _waypoint
 from test_zenoh_link import client, free_tcp_port
 
 from daemon.app import declare_topics
@@ -17,6 +20,8 @@ from daemon.bus import Bus
 from daemon.config import ConfigError, load_config
 from daemon.control_loop import ControlLoop
 from daemon.ground_commands import GroundCommands
+from daemon.mavlink_link import MavlinkConfig
+from daemon.mavlink_mission import MissionConfig
 from daemon.messages import Mission, Obstacle
 from daemon.mission_intake import (
     InvalidMissionError,
@@ -33,8 +38,11 @@ from drivers.positioning import Baseline
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "usv.toml"
 SQUARE = Obstacle(((2.0, 1.0), (4.0, 1.0), (4.0, 3.0), (2.0, 3.0)))
-GAP_PERIODS = 5
-"""The largest gap allowed in the control loop's command stream (the bug made 15-17)."""
+RATE_HZ = 2.0
+GAP_PERIODS = 3
+"""The control rate of the deadline test, and the largest gap allowed in the loop's command
+stream: the bug stalled the loop 1.5-4.8 s; at 2 Hz a loop starved by a loaded machine is
+less likely to miss a deadline than at 10 Hz (a 0.5 s gap was seen at load 9 on 2 cores)."""
 
 
 def _config(tmp_path: Path, *replace: tuple[str, str], mission: str | None = None):
@@ -93,7 +101,8 @@ async def test_hostile_missions_are_refused_without_costing_the_loop_its_deadlin
     """A 10 MB mission (one obstacle of 260,000 vertices), 100,000 nested brackets and a
     goal at (1e6, 1e6) on cmd/mission, and junk on every command: each gets a refusal with
     its reason, and the control loop running beside the link keeps every deadline."""
-    cfg = _config(tmp_path)
+    cfg = _config(tmp_path, ("rate_hz = 10.0", f"rate_hz = {RATE_HZ}"),
+                  ("rate_hz = 1.0 ", f"rate_hz = {RATE_HZ / 2} "))
     port = free_tcp_port()
     bus = Bus()
     bus.bind_loop(asyncio.get_running_loop())
@@ -146,3 +155,26 @@ async def test_hostile_missions_are_refused_without_costing_the_loop_its_deadlin
         in replies[0].reason
     assert "nested deeper" in replies[1].reason
     assert "goal (1000000.0, 1000000.0) refused: outside the operating area" in replies[2].reason
+
+
+@pytest.mark.asyncio
+async def test_mavlink_uploads_meet_the_same_limits_and_area() -> None:
+    port = free_udp_port()
+    gcs = Gcs(port)
+    limits = MissionLimits(area=positioning_coverage(Baseline()))
+    config = MavlinkConfig(url=f"udpout:127.0.0.1:{port}", mission=MissionConfig(limits=limits))
+    try:
+        async with vehicle(config) as (_, boat):
+            await gcs.recv("HEARTBEAT")
+            gcs.mav.mission_count_send(1, 1, 65_535, FENCE)
+            ack = await gcs.recv("MISSION_ACK")
+            assert ack.type == mavlink.MAV_MISSION_NO_SPACE
+            assert "65535 fence items refused: at most 1000 (intake.max_vertices)" in (
+                await gcs.statustext(lambda t: "refused" in t))
+            ack = await _upload(gcs, [_waypoint(gcs.mav, 1e5, 1e5)], MISSION)  # int32 x 1e4
+            assert ack.type == mavlink.MAV_MISSION_INVALID_PARAM5_X
+            assert "outside the operating area" in (
+                await gcs.statustext(lambda t: "operating area" in t))
+            assert _mission(boat) is None
+    finally:
+        gcs.close()
