@@ -59,6 +59,7 @@ from daemon.messages import Event, ModeState
 from daemon.parameters import ParameterStore
 from daemon.vehicle_commands import (
     LONG_RUNNING,
+    Admission,
     Arm,
     CommandChannel,
     Replan,
@@ -74,6 +75,9 @@ MAV_CMD_REPLAN = mavlink.MAV_CMD_USER_1
 UNSIGNED_ALLOWED = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT,
                               mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 MIN_INTERVAL_US = 10_000
+READ_BATCH = 32
+"""Messages handled per wake-up of the reader (more wait for the next loop iteration, so a
+burst cannot hold the control loop past its deadline)."""
 FIRST_PROGRESS_S = 0.1
 PROGRESS_PERIOD_S = 1.0
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
@@ -177,6 +181,7 @@ class MavlinkLink:
         self.conn: Any = None
         self.mav: Any = None
         self.mission: MissionProtocol | None = None
+        self.admission = Admission()
         self.params_protocol: ParamProtocol | None = None
         self._params = params
 
@@ -252,7 +257,7 @@ class MavlinkLink:
     # -- input ------------------------------------------------------------------------
 
     def _on_readable(self) -> None:
-        for _ in range(256):
+        for _ in range(READ_BATCH):
             try:
                 msg = self.conn.recv_msg()
             except Exception as exc:  # pymavlink raises on some malformed input
@@ -301,6 +306,9 @@ class MavlinkLink:
 
     def _command(self, msg: Any) -> None:
         command = msg.command
+        if not self.admission.admit():  # a flood: refused before it costs the loop more
+            self._ack(msg, command, mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
+            return
         p1, p2 = msg.param1, msg.param2
         if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             if p1 not in (0.0, 1.0):

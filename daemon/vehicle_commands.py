@@ -22,6 +22,9 @@ as long as planning does: links report "in progress" meanwhile.
 from __future__ import annotations
 
 import asyncio
+import threading
+import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from daemon.messages import Mission, Mode
@@ -114,6 +117,36 @@ class PendingCommand:
     def answered(self) -> bool:
         """Whether the command was answered (or its sender stopped waiting)."""
         return self._reply.done()
+
+
+class Admission:
+    """At most ``rate`` commands a second from one link, in bursts of up to ``burst`` (a
+    token bucket; thread-safe, so a zenoh callback thread can ask): a flood is refused at
+    the door, before it costs the event loop, and the control loop on it, anything."""
+
+    def __init__(self, rate: float = 50.0, burst: float = 50.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.rate, self.burst, self._clock = rate, burst, clock
+        self._tokens, self._last = burst, clock()
+        self._lock = threading.Lock()
+        self.refused = 0
+
+    @property
+    def refusal(self) -> str:
+        """The reason given to a command refused here."""
+        return f"refused unread: more than {self.rate:g} commands a second"
+
+    def admit(self) -> bool:
+        """Whether one more command may go to the daemon now (else it is counted)."""
+        with self._lock:
+            now = self._clock()
+            self._tokens = min(self.burst, self._tokens + (now - self._last) * self.rate)
+            self._last = now
+            if self._tokens >= 1.0:
+                self._tokens -= 1.0
+                return True
+            self.refused += 1
+            return False
 
 
 class CommandChannel:

@@ -61,7 +61,15 @@ from daemon.telemetry_messages import (
     ParameterValue,
     VehicleStatus,
 )
-from daemon.vehicle_commands import Arm, CommandChannel, Replan, Reply, SetMode, SetParameter
+from daemon.vehicle_commands import (
+    Admission,
+    Arm,
+    CommandChannel,
+    Replan,
+    Reply,
+    SetMode,
+    SetParameter,
+)
 
 log = logging.getLogger(__name__)
 
@@ -123,6 +131,7 @@ class ZenohLink:
         self.prefix = f"usv/{config.vehicle_id}"
         self.queries_answered = 0
         self.published = 0
+        self.admission = Admission()
         self._events: deque[Event] = deque(maxlen=LAST_EVENTS)
         self._tasks: set[asyncio.Task[None]] = set()
 
@@ -173,12 +182,21 @@ class ZenohLink:
             self.published += 1
 
     def _received(self, loop: asyncio.AbstractEventLoop, query: zenoh.Query, name: str) -> None:
-        """On the zenoh thread: copy the payload out unless it is over the limit (then only
-        its size goes on), and hand the query to the loop thread."""
+        """On the zenoh thread: refuse a command over the link's rate here, copy the payload
+        out unless it is over the limit (then only its size goes on), and hand the query to
+        the loop thread."""
+        key = str(query.key_expr)
+        if name == "cmd/**" and not self.admission.admit():
+            command = key.removeprefix(f"{self.prefix}/cmd/")
+            try:
+                query.reply(key, encode(CommandReply(command, False, self.admission.refusal)))
+            finally:
+                query.drop()
+            return
         payload = query.payload
         size = 0 if payload is None else len(payload)
         limit = (self.config.mission_limits.max_payload_bytes
-                 if name == "cmd/**" and str(query.key_expr).endswith("/cmd/mission")
+                 if name == "cmd/**" and key.endswith("/cmd/mission")
                  else COMMAND_PAYLOAD_BYTES)
         data = b"" if payload is None or size > limit else payload.to_bytes()
         loop.call_soon_threadsafe(self._answer, query, name, data, size)

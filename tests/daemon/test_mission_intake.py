@@ -6,6 +6,8 @@ from __future__ import annotations
 import asyncio
 import itertools
 import math
+import time
+from collections import Counter
 from pathlib import Path
 
 import pytest
@@ -31,8 +33,8 @@ from daemon.mission_intake import (
 )
 from daemon.parameters import ParameterStore
 from daemon.schemas import decode, encode
-from daemon.telemetry_messages import CommandReply
-from daemon.vehicle_commands import CommandChannel
+from daemon.telemetry_messages import ArmRequest, CommandReply
+from daemon.vehicle_commands import Admission, CommandChannel
 from daemon.zenoh_link import ZenohConfig, ZenohLink
 from drivers.positioning import Baseline
 
@@ -178,3 +180,46 @@ async def test_mavlink_uploads_meet_the_same_limits_and_area() -> None:
             assert _mission(boat) is None
     finally:
         gcs.close()
+
+
+def test_admission_refuses_over_the_rate_and_refills():
+    now = [0.0]
+    door = Admission(rate=50.0, burst=50.0, clock=lambda: now[0])
+    assert sum(door.admit() for _ in range(80)) == 50 and door.refused == 30
+    now[0] = 0.1  # five more a tenth of a second later
+    assert sum(door.admit() for _ in range(10)) == 5
+    assert door.refusal == "refused unread: more than 50 commands a second"
+
+
+@pytest.mark.asyncio
+async def test_a_command_flood_is_answered_at_the_door() -> None:
+    """200 commands at once on zenoh: every one answered, those over the link's rate
+    refused unread (on zenoh's thread, never reaching the daemon)."""
+    port = free_tcp_port()
+    bus = Bus()
+    commands = CommandChannel()
+    link = ZenohLink(bus, ZenohConfig("usv7", listen=(f"tcp/127.0.0.1:{port}",)), commands,
+                     ParameterStore(None))
+    task = asyncio.create_task(link.run())
+    replies: list[CommandReply] = []
+
+    def flood() -> None:
+        with client(port) as session:
+            time.sleep(0.3)
+            for _ in range(200):
+                session.get("usv/usv7/cmd/arm", lambda r: replies.append(
+                    decode(CommandReply, r.ok.payload.to_bytes())),
+                    payload=encode(ArmRequest(False)), timeout=5.0)
+            deadline = time.monotonic() + 10.0
+            while len(replies) < 200 and time.monotonic() < deadline:
+                time.sleep(0.05)
+
+    try:
+        await asyncio.sleep(0.5)
+        await asyncio.get_running_loop().run_in_executor(None, flood)
+    finally:
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+    reasons = Counter(r.reason for r in replies)
+    assert len(replies) == 200 and link.admission.refused >= 100
+    assert reasons["refused unread: more than 50 commands a second"] == link.admission.refused
