@@ -6,10 +6,10 @@ running); this process sends ``--rate`` (1,000) commands a second on each link f
 a malformed mission in turn (queries with a reply callback); on MAVLink COMMAND_LONG
 DO_SET_MODE HOLD and ARM_DISARM 0 in turn, counting the COMMAND_ACKs. None changes the
 vehicle. It prints, per link, what was sent, accepted, refused (by reason) and never
-answered (dropped), and the control loop's wake-up lateness p50/p99/max in a quiet window
-before the flood and during it (with their ratio), from the ``state`` stream: each state is
-stamped with its tick's wake-up time, so the stamps less the deadlines t0 + kT (t0 from the
-least late tick) are its lateness; and the overruns the daemon counted (its ``health``).
+answered (dropped), and the control loop's own wake-up lateness p99 (its ``health``, over
+its last TIMING_WINDOW ticks: the control rate is chosen so that window is ``--seconds``)
+over a quiet window before the flood and over the flood, their ratio, and the overruns it
+counted in each.
 Bar (issue 18): p99 lateness under 2 ms in the flood, no overrun, every command answered or
 counted as dropped. Exit code 1 if it is missed.
 Run by hand: ``OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/flood.py [--rate 1000]
@@ -31,13 +31,12 @@ from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 
-import numpy as np
 import zenoh
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from daemon.control_loop import TIMING_WINDOW
-from daemon.messages import Health, Mode, VehicleState
+from daemon.messages import Health, Mode
 from daemon.schemas import decode, encode
 from daemon.telemetry_messages import ArmRequest, CommandReply, ModeRequest
 from daemon.zenoh_link import session_config
@@ -46,8 +45,6 @@ from sim.sitl_process import SitlProcess, sitl_processes
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "eccbaw.toml"
 VEHICLE = "flood"
-RATE_HZ = 10.0
-BASELINE_S = 10.0
 DRAIN_S = 6.0
 LATE_P99_MS = 2.0
 HOLD = 4  # ArduPilot Rover custom mode
@@ -129,29 +126,18 @@ def flood_mavlink(conn: mavutil.mavfile, rate: float, seconds: float) -> Tally:
     return tally
 
 
-def lateness_ms(stamps: np.ndarray, period_ns: float) -> np.ndarray:
-    """Each tick's wake-up lateness (ms) from its stamp: stamp - (t0 + k T), with k the
-    tick's deadline index and t0 such that the least late tick is on time."""
-    k = np.round((stamps - stamps[0]) / period_ns)
-    offset = stamps - stamps[0] - k * period_ns
-    return (offset - offset.min()) / 1e6
-
-
-def window(stamps: np.ndarray, lo: float, hi: float) -> np.ndarray:
-    return stamps[(stamps >= lo) & (stamps <= hi)]
-
-
 def main() -> int:
     """Start the daemon, measure a quiet baseline, flood both links, report."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rate", type=float, default=1000.0, help="commands/s on each link")
     parser.add_argument("--seconds", type=float, default=30.0)
     args = parser.parse_args()
-    stamps: list[int] = []
+    rate_hz = TIMING_WINDOW / args.seconds  # the loop's p99 window is one flood long
     healths: list[Health] = []
     with tempfile.TemporaryDirectory(prefix="usv-flood-") as tmp, sitl_processes() as procs:
-        sitl = SitlProcess([str(SCENARIO), "--missions", "0", "--speed", "1", "--idle",
-                            str(BASELINE_S + args.seconds + DRAIN_S + 120), "--vehicle-id",
+        sitl = SitlProcess([str(SCENARIO), "--missions", "0", "--speed", "1", "--rate",
+                            f"{rate_hz:g}", "--idle", str(2 * args.seconds + DRAIN_S + 120),
+                            "--vehicle-id",
                             VEHICLE, "--fresh", "--out", str(Path(tmp) / "out")],
                            Path(tmp) / "sitl.out")
         procs.append(sitl)
@@ -162,43 +148,33 @@ def main() -> int:
             raise RuntimeError("no MAVLink heartbeat from the daemon")
         conf = session_config("peer", (), (sitl.zenoh_endpoint,), False)
         with zenoh.open(conf) as session:
-            session.declare_subscriber(f"usv/{VEHICLE}/state", lambda s: stamps.append(
-                decode(VehicleState, s.payload.to_bytes()).t_ns))
             session.declare_subscriber(f"usv/{VEHICLE}/health", lambda s: healths.append(
                 decode(Health, s.payload.to_bytes())))
-            while not stamps or not healths:
+            while not healths:
                 time.sleep(0.1)
-            time.sleep(BASELINE_S)
-            before, own_quiet = healths[-1].loop_overruns, healths[-1].loop_jitter_p99_ms
-            quiet = (stamps[0], stamps[-1])
+            start = healths[-1]
+            time.sleep(args.seconds)  # the quiet window
+            quiet = healths[-1]
             result: dict[str, Tally] = {}
             mav = threading.Thread(target=lambda: result.__setitem__(
                 "mavlink", flood_mavlink(conn, args.rate, args.seconds)))
-            t_flood = stamps[-1]
             mav.start()
             result["zenoh"] = flood_zenoh(session, args.rate, args.seconds)
-            t_end = stamps[-1]
+            flood = healths[-1]
             mav.join()
-            time.sleep(1.5)
-            after = healths[-1].loop_overruns
         conn.close()
-    ticks = window(np.array(sorted(set(stamps)), dtype=float), quiet[0], t_end)
-    late = lateness_ms(ticks, 1e9 / RATE_HZ)  # one deadline grid over both windows
-    base, flood = late[ticks <= quiet[1]], late[ticks >= t_flood]
     print(f"== flood: {args.rate:g} commands/s on each link for {args.seconds:g} s "
-          f"(usv sitl --speed 1, HOLD, control at {RATE_HZ:g} Hz)")
+          f"(usv sitl --speed 1, HOLD, control at {rate_hz:g} Hz)")
     for name in ("zenoh", "mavlink"):
         print(result[name].line(name))
-    for title, late in (("quiet", base), ("flood", flood)):
-        print(f"loop lateness {title}: {len(late)} ticks, p50 {np.percentile(late, 50):.3f} ms, "
-              f"p99 {np.percentile(late, 99):.3f} ms, max {late.max():.3f} ms")
-    ratio = np.percentile(flood, 99) / max(np.percentile(base, 99), 1e-3)
-    print(f"p99 flood / quiet: {ratio:.2f}; overruns during the flood: {after - before} "
-          f"(the daemon's count, {after} since start); its own windowed p99 (last "
-          f"{TIMING_WINDOW} ticks) {own_quiet:.3f} ms before, "
-          f"{healths[-1].loop_jitter_p99_ms:.3f} ms after")
+    for title, h, h0 in (("quiet", quiet, start), ("flood", flood, quiet)):
+        print(f"loop, {title} {args.seconds:g} s: wake-up lateness p99 "
+              f"{h.loop_jitter_p99_ms:.3f} ms, {h.loop_overruns - h0.loop_overruns} overruns")
+    ratio = flood.loop_jitter_p99_ms / max(quiet.loop_jitter_p99_ms, 1e-3)
+    print(f"p99 flood / quiet: {ratio:.2f}")
     counted = all(t.answered <= t.sent for t in result.values())
-    ok = np.percentile(flood, 99) < LATE_P99_MS and after == before and counted
+    ok = (flood.loop_jitter_p99_ms < LATE_P99_MS and flood.loop_overruns == quiet.loop_overruns
+          and counted)
     print(f"{'meets' if ok else 'does NOT meet'} the bar: p99 < {LATE_P99_MS:g} ms, no overrun, "
           "every command answered or counted as dropped")
     return 0 if ok else 1
