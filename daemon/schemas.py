@@ -192,7 +192,7 @@ def decode(cls: type[T], payload: bytes | str) -> T:
     except (ValueError, UnicodeDecodeError) as exc:
         raise PayloadError(f"not JSON ({exc})") from None
     except RecursionError:  # json.loads raises it, not ValueError, on deep nesting
-        raise PayloadError("not accepted: JSON nested deeper than the decoder allows") from None
+        raise PayloadError("JSON nested deeper than the decoder allows") from None
     return from_dict(cls, data)
 
 
