@@ -85,6 +85,10 @@ def test_limits_and_the_operating_area_refuse_with_the_limit():
 def test_config_defaults_the_area_to_the_positioning_and_checks_its_mission_file(tmp_path):
     cfg = _config(tmp_path)
     assert cfg.mission_limits.area.equals(positioning_coverage(cfg.positioning.baseline))
+    d = MissionLimits()  # the example documents the defaults, not other values
+    assert (cfg.mission_limits.max_payload_bytes, cfg.mission_limits.max_obstacles,
+            cfg.mission_limits.max_vertices, cfg.mission_limits.obstacle_margin_m) == (
+        d.max_payload_bytes, d.max_obstacles, d.max_vertices, d.obstacle_margin_m)
     far = tmp_path / "far.toml"
     far.write_text("start = [1.0, 1.0, 0.0]\ngoal = [1e6, 1e6]\n")
     with pytest.raises(ConfigError) as info:
