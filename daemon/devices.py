@@ -10,9 +10,10 @@ data with the daemon's clock.
 A missing or silent device is an expected condition, not a crash: each task is watched
 (``watch``), so its status reaches ``health`` (and from there zenoh's ``health`` and
 MAVLink's SYS_STATUS) every second even when it sends nothing, and each problem is one event
-(the log, zenoh ``events``, MAVLink STATUSTEXT) naming the device and port when it starts,
-changes or ends ("compass on /dev/ttyS0: no such port; retrying"). The drivers retry with
-backoff; a TCM2 that does not answer its start-up commands is retried here.
+(the log, zenoh ``events``, MAVLink STATUSTEXT) naming the device and port, once until the
+device works again ("compass on /dev/ttyS0: no such port; retrying"), and once when it
+does. The drivers retry with backoff; a TCM2 that does not answer its start-up commands is
+retried here.
 """
 
 from __future__ import annotations
@@ -64,21 +65,23 @@ def _status(bus: Bus, health: DriverHealth) -> None:
 
 
 async def watch(bus: Bus, port: str, health: DriverHealth) -> None:
-    """Publish the device's status every period, and an event when its problem starts,
-    changes or ends (see the module docstring)."""
-    reported = ""
+    """Publish the device's status every period, and an event for each problem the first
+    time it is seen since the device last worked (a retry that alternates between two, such
+    as a silent port and a TCM2 that does not answer, says each once), and when it works
+    again (see the module docstring)."""
+    reported: set[str] = set()
+    what = f"{health.name} on {port}"
     while True:
         _status(bus, health)
         now = problem(health)
-        if now is not None and now != reported:
-            what = f"{health.name} on {port}"
-            if now:
-                event = Event(bus.clock.now_ns(), Severity.WARNING, "devices",
-                              f"{what}: {now.removeprefix(f'{port}: ')}; retrying")
-            else:
-                event = Event(bus.clock.now_ns(), Severity.INFO, "devices", f"{what}: working")
-            bus["events"].publish(event)
-            reported = now
+        if now and now not in reported:
+            reported.add(now)
+            bus["events"].publish(Event(bus.clock.now_ns(), Severity.WARNING, "devices",
+                                        f"{what}: {now.removeprefix(f'{port}: ')}; retrying"))
+        elif now == "" and reported:
+            reported.clear()
+            bus["events"].publish(Event(bus.clock.now_ns(), Severity.INFO, "devices",
+                                        f"{what}: working"))
         await bus.clock.sleep(WATCH_PERIOD_S)
 
 

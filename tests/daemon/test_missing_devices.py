@@ -8,6 +8,7 @@ import asyncio
 import errno
 import logging
 import os
+import time
 from pathlib import Path
 
 import pytest
@@ -17,7 +18,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from daemon.app import Supervised, declare_topics, health_task, supervise
 from daemon.bus import Bus
 from daemon.config import load_config
-from daemon.devices import actuator_task, compass_task, positioning_task, rc_task
+from daemon.devices import actuator_task, compass_task, positioning_task, rc_task, watch
 from daemon.mavlink_streams import STREAMS, BusView
 from daemon.messages import Health, Severity
 from daemon.schemas import decode, encode
@@ -59,9 +60,13 @@ async def test_missing_and_silent_devices_are_one_line_each_and_visible_in_healt
     texts = []
     while (item := events.get_nowait()) is not None:
         texts.append((item.value.severity, item.value.text))
-    assert sorted(texts) == sorted([
-        (Severity.WARNING, f"compass on {silent}: TCM2 did not answer 'h' within 1 s (check "
-                           "power, wiring and 9600 8N1); retrying"),
+    compass = {(Severity.WARNING, f"compass on {silent}: TCM2 did not answer 'h' within 1 s "
+                                  "(check power, wiring and 9600 8N1); retrying"),
+               (Severity.WARNING, f"compass on {silent}: port open but silent (check power, "
+                                  "wiring and baud rate); retrying")}
+    said = [t for t in texts if t in compass]  # which of the two first depends on timing
+    assert said and len(set(said)) == len(said)
+    assert sorted(t for t in texts if t not in compass) == sorted([
         (Severity.WARNING, f"positioning on {tmp_path / 'ttyS1'}: no such port; retrying"),
         (Severity.WARNING, f"rc on {tmp_path / 'ttyS2'}: no such port; retrying"),
         (Severity.WARNING, f"actuators on {tmp_path / 'pwm' / 'pwmchip0'}: FileNotFoundError: "
@@ -96,3 +101,44 @@ async def test_permission_denied_is_named(monkeypatch) -> None:
         await link.write(b"x")
     assert health.state == "disconnected" and health.last_error == (
         "/dev/ttyS2: permission denied (the daemon's user needs the port's group, e.g. dialout)")
+
+
+class _FastClock:
+    """Real time, but a watcher's one-second sleep is 10 ms."""
+
+    def now_ns(self) -> int:
+        return time.monotonic_ns()
+
+    async def sleep_until(self, deadline_ns: int) -> None:
+        await asyncio.sleep(0)
+
+    async def sleep(self, seconds: float) -> None:
+        await asyncio.sleep(0.01)
+
+
+@pytest.mark.asyncio
+async def test_each_problem_is_said_once_until_the_device_works_again() -> None:
+    bus = Bus(_FastClock())
+    bus.bind_loop(asyncio.get_running_loop())
+    declare_topics(bus)
+    events = bus["events"].subscribe(64)
+    health = DriverHealth("compass")
+    watcher = asyncio.create_task(watch(bus, "/dev/ttyS0", health))
+    steps = [("disconnected", "/dev/ttyS0: no such port"), ("stalled", ""),
+             ("disconnected", "/dev/ttyS0: no such port"), ("stalled", ""), ("ok", ""),
+             ("disconnected", "/dev/ttyS0: no such port")]
+    try:
+        for state, error in steps:
+            health.state, health.last_error = state, error
+            await asyncio.sleep(0.05)
+    finally:
+        watcher.cancel()
+        await asyncio.gather(watcher, return_exceptions=True)
+    texts = []
+    while (item := events.get_nowait()) is not None:
+        texts.append(item.value.text)
+    assert texts == ["compass on /dev/ttyS0: no such port; retrying",
+                     "compass on /dev/ttyS0: port open but silent (check power, wiring and baud "
+                     "rate); retrying",
+                     "compass on /dev/ttyS0: working",
+                     "compass on /dev/ttyS0: no such port; retrying"]
