@@ -78,7 +78,9 @@ async def test_missing_and_silent_devices_are_one_line_each_and_visible_in_healt
     details = {d.name: d.detail for d in health.drivers}
     assert details["positioning"] == f"{tmp_path / 'ttyS1'}: no such port"
     assert details["rc"] == f"{tmp_path / 'ttyS2'}: no such port"
-    assert "TCM2 did not answer" in details["compass"] and details["actuators"]
+    assert details["compass"].removeprefix(f"{silent}: ") in {
+        t.removeprefix(f"compass on {silent}: ").removesuffix("; retrying") for _, t in compass}
+    assert details["actuators"]
     (status,) = STREAMS[mavlink.MAVLINK_MSG_ID_SYS_STATUS](
         mavlink.MAVLink(None), BusView(bus, None), 0)
     sensors = (mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_GPS
