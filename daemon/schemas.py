@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 import types
 import typing
 from enum import Enum
@@ -192,7 +193,8 @@ def decode(cls: type[T], payload: bytes | str) -> T:
     except (ValueError, UnicodeDecodeError) as exc:
         raise PayloadError(f"not JSON ({exc})") from None
     except RecursionError:  # json.loads raises it, not ValueError, on deep nesting
-        raise PayloadError("JSON nested deeper than the decoder allows") from None
+        raise PayloadError(f"JSON nested deeper than the decoder's limit (about "
+                           f"{sys.getrecursionlimit():,} levels)") from None
     return from_dict(cls, data)
 
 
