@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from algorithms.scenario import ScenarioError
-from algorithms.toml_file import read_toml, reject_unknown_keys
+from algorithms.toml_file import check_keys, read_toml
 
 Cell = tuple[int, int]
 
@@ -163,7 +163,7 @@ def _walls(data: dict, where: str) -> np.ndarray:
     rows = []
     for k, wall in enumerate(raw):
         label = f"{where}: wall {k}"
-        reject_unknown_keys(wall, WALL_KEYS, label, GridMapError)
+        check_keys(wall, WALL_KEYS, label, GridMapError)
         x0, x1 = _numbers(wall, "x", label, 2)
         y0, y1 = _numbers(wall, "y", label, 2)
         if not (x0 < x1 and y0 < y1):
@@ -174,7 +174,7 @@ def _walls(data: dict, where: str) -> np.ndarray:
 
 def grid_map_from_dict(data: dict, where: str) -> GridMap:
     """Validate parsed map data (``where`` names the file in every error)."""
-    reject_unknown_keys(data, MAP_KEYS, where, GridMapError)
+    check_keys(data, MAP_KEYS, where, GridMapError)
     x_cells = _numbers(data, "x_cells", where, 2, integer=True)
     y_cells = _numbers(data, "y_cells", where, 2, integer=True)
     for key, (lo, hi) in (("x_cells", x_cells), ("y_cells", y_cells)):

@@ -167,9 +167,9 @@ MAP = {"start": [0, 0], "goal": [2, 0], "x_cells": [0, 2], "y_cells": [0, 0],
 
 @pytest.mark.parametrize(("change", "message"), [
     ({"noise_varaince": 0.1}, r"m.toml: unknown key 'noise_varaince' \(did you mean "
-                              r"'noise_variance'\?\)"),
+                              r"noise_variance\?\)"),
     ({"walls": [{"x": [0.0, 1.0], "yy": [1.0, 2.0]}]},
-     r"m.toml: wall 0: unknown key 'yy' \(did you mean 'y'\?\)"),
+     r"m.toml: wall 0: unknown key 'yy' \(did you mean y\?\)"),
     ({"prior_variance": None}, r"m.toml: missing key 'prior_variance'"),
     ({"prior_variance": -1.0}, r"m.toml: 'prior_variance' must be a positive number, got -1.0"),
     ({"start": [0.5, 0]}, r"m.toml: 'start' must be 2 integers"),
