@@ -1,0 +1,72 @@
+"""The learner on every Monte Carlo run: the measured spread of its estimates, sample by sample.
+
+Each run flies the plan on the true plant (``sim.learning_runs``) and the learner's own batch
+update (``algorithms.learning.batch_update``, the regression the daemon's learner runs, here
+without its refusal guards, which would censor the spread being measured) takes the run's
+samples one at a time. Each run draws its a priori estimate from N(truth, P0): an estimate
+that starts exactly at the truth spreads by W(E[R^-1] - E[R^-1 R0 R^-1]), not by the
+W E[R^-1] that the prediction (``algorithms.convergence``) states.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from algorithms.learning import LearningData, ParameterEstimate, batch_update
+from algorithms.model import VesselModel
+
+
+@dataclass(frozen=True)
+class MeasuredConvergence:
+    """Sample standard deviation of each free parameter's estimate across runs after sample
+    j of maneuver k (one row per (k, j) asked for), its 95% interval, and the runs counted
+    (a run that ended the maneuver before sample j has none there)."""
+
+    std: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    runs: np.ndarray
+
+
+def _sample(data: LearningData, j: int) -> LearningData:
+    return LearningData(data.nu[j:j + 1], data.tau[j:j + 1], data.cos_psi[j:j + 1],
+                        data.sin_psi[j:j + 1], data.accel[j:j + 1], data.dt[j:j + 1])
+
+
+def measure_convergence(
+    runs: list[list[LearningData]],
+    vessel: VesselModel,
+    truth: np.ndarray,
+    free: np.ndarray,
+    P0: np.ndarray,
+    points: list[tuple[int, int]],
+    rng: np.random.Generator,
+) -> MeasuredConvergence:
+    """The learner on every run's data (maneuver by maneuver, sample by sample), its free
+    parameters' spread at ``points`` (maneuver k, sample j within it). P0 is the n_free
+    a priori covariance; the estimates start at truth + N(0, P0), with information P0^-1."""
+    free = np.asarray(free, dtype=bool)
+    info0 = np.linalg.inv(P0)
+    chol = np.linalg.cholesky(P0)
+    where = {p: i for i, p in enumerate(points)}
+    est = np.full((len(runs), len(points), int(free.sum())), np.nan)
+    for r, run in enumerate(runs):
+        beta = np.array(truth, dtype=float)
+        beta[free] += chol @ rng.standard_normal(int(free.sum()))
+        estimate = ParameterEstimate(beta, free, info0)
+        for k, data in enumerate(run):
+            for j in range(len(data)):
+                estimate = batch_update(estimate, _sample(data, j), vessel.W_nu, vessel.W_s)
+                i = where.get((k, j))
+                if i is not None:
+                    est[r, i] = estimate.beta[free]
+    count = np.sum(np.isfinite(est[:, :, 0]), axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        std = np.nanstd(est, axis=0, ddof=1)
+        dof = np.maximum(count - 1, 1)[:, None]
+        low = std * np.sqrt(dof / chi2.ppf(0.975, dof))
+        high = std * np.sqrt(dof / chi2.ppf(0.025, dof))
+    return MeasuredConvergence(std, low, high, count)
