@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
+from algorithms.convergence import ConvergencePrediction
 from algorithms.learning import LearningData, ParameterEstimate, batch_update
 from algorithms.model import VesselModel
 
@@ -23,12 +24,23 @@ from algorithms.model import VesselModel
 class MeasuredConvergence:
     """Sample standard deviation of each free parameter's estimate across runs after sample
     j of maneuver k (one row per (k, j) asked for), its 95% interval, and the runs counted
-    (a run that ended the maneuver before sample j has none there)."""
+    (a run that ended the maneuver before sample j has none there; NaN where fewer than
+    half the runs have the sample)."""
 
     std: np.ndarray
     low: np.ndarray
     high: np.ndarray
     runs: np.ndarray
+
+
+def sample_points(pred: ConvergencePrediction) -> list[tuple[int, int]]:
+    """(maneuver, sample within it) of each of the prediction's learning samples."""
+    out, last, j = [], -1, 0
+    for k in pred.maneuver.tolist():
+        j = j + 1 if k == last else 0
+        out.append((k, j))
+        last = k
+    return out
 
 
 def _sample(data: LearningData, j: int) -> LearningData:
@@ -64,8 +76,10 @@ def measure_convergence(
                 if i is not None:
                     est[r, i] = estimate.beta[free]
     count = np.sum(np.isfinite(est[:, :, 0]), axis=0)
+    std = np.full(est.shape[1:], np.nan)
+    few = count < max(2, len(runs) // 2)
     with np.errstate(invalid="ignore", divide="ignore"):
-        std = np.nanstd(est, axis=0, ddof=1)
+        std[~few] = np.nanstd(est[:, ~few], axis=0, ddof=1)
         dof = np.maximum(count - 1, 1)[:, None]
         low = std * np.sqrt(dof / chi2.ppf(0.975, dof))
         high = std * np.sqrt(dof / chi2.ppf(0.025, dof))

@@ -4,12 +4,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from algorithms.maneuvers import Plan
+from algorithms.model import PARAM_INDEX, PARAM_NAMES
 from algorithms.plan_io import read_plan_argument
 from algorithms.scenario import Scenario, load_scenario
+from daemon.errors import UserError
 
 
 def add_scenario_and_plan(parser: argparse.ArgumentParser) -> None:
@@ -33,3 +38,44 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
     """Write a JSON document, creating the parent directory."""
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data, indent=1), encoding="utf-8")
+
+
+def parse_learn(text: str) -> dict[str, float]:
+    """``--learn b3=0.05,a33=0.5``: the free parameters and their a priori standard deviations."""
+    out: dict[str, float] = {}
+    for part in text.split(","):
+        name, sep, value = part.strip().partition("=")
+        name = name.strip()
+        if not sep or name not in PARAM_INDEX:
+            raise UserError(f"--learn '{part.strip()}' is not NAME=STD with NAME one of "
+                            f"{', '.join(PARAM_NAMES)}")
+        if name in out:
+            raise UserError(f"--learn names {name} twice")
+        try:
+            sd = float(value)
+        except ValueError:
+            raise UserError(f"--learn '{part.strip()}': '{value}' is not a number") from None
+        if not (sd > 0 and math.isfinite(sd)):
+            raise UserError(f"--learn '{part.strip()}': standard deviation must be > 0")
+        out[name] = sd
+    return out
+
+
+def prior_of(prior_sd: dict[str, float]) -> tuple[np.ndarray, np.ndarray]:
+    """The free mask (10,) and the diagonal a priori covariance (10, 10) of ``--learn``."""
+    free = np.zeros(len(PARAM_NAMES), dtype=bool)
+    sd = np.zeros(len(PARAM_NAMES))
+    for name, value in prior_sd.items():
+        free[PARAM_INDEX[name]], sd[PARAM_INDEX[name]] = True, value
+    return free, np.diag(sd**2)
+
+
+def check_learning_rate(rate: float, plant_dt: float | None = None) -> None:
+    """``--rate``: a positive number of learning samples per second, dividing the plant's rate
+    when the data come from the plant (step ``plant_dt``)."""
+    if not (rate > 0 and math.isfinite(rate)):
+        raise UserError("--rate must be a positive number of samples per second")
+    if plant_dt is not None:
+        steps = round(1.0 / (rate * plant_dt))
+        if steps < 1 or not math.isclose(steps * plant_dt * rate, 1.0, rel_tol=1e-9):
+            raise UserError(f"--rate {rate:g} must divide the plant's {1 / plant_dt:g} Hz")

@@ -46,6 +46,7 @@ from algorithms.maneuvers import PlanError, PlanItem, build_plan, trim_library
 from algorithms.model import PARAM_INDEX, PARAM_NAMES, ModelError, VesselModel
 from algorithms.plan_io import read_plan_argument
 from algorithms.scenario import Scenario, ScenarioError, load_scenario
+from daemon.commands._shared import check_learning_rate, parse_learn, prior_of
 from daemon.errors import UserError
 from sim.learning_runs import PLANT_DT, sitl_learning_runs
 
@@ -92,24 +93,6 @@ def parse_changes(texts: list[str], missions: int) -> tuple[Change, ...]:
                 raise UserError(f"--change '{compact}': mission {k} is not in 1..{missions}")
             changes.append(Change(name, m.group("op"), float(m.group("value")), k))
     return tuple(changes)
-
-
-def parse_learn(text: str) -> dict[str, float]:
-    """``--learn b3=0.05,a33=0.5``: the free parameters and their a priori standard deviations."""
-    out: dict[str, float] = {}
-    for part in text.split(","):
-        name, sep, value = part.strip().partition("=")
-        if not sep or name not in PARAM_INDEX:
-            raise UserError(f"--learn '{part.strip()}' is not NAME=STD with NAME one of "
-                            f"{', '.join(PARAM_NAMES)}")
-        try:
-            sd = float(value)
-        except ValueError:
-            raise UserError(f"--learn '{part.strip()}': '{value}' is not a number") from None
-        if not (sd > 0 and math.isfinite(sd)):
-            raise UserError(f"--learn '{part.strip()}': standard deviation must be > 0")
-        out[name] = sd
-    return out
 
 
 def read_truth(path: Path, vessel: VesselModel) -> np.ndarray:
@@ -168,11 +151,8 @@ def fly_missions(
     """Fly the plan ``missions`` times on the true plant, learning as the daemon does; yields
     each mission's record as it ends."""
     vessel = replace(scenario.vessel, W_s=scenario.vessel.W_s * sensor_scale)
-    free = np.zeros(len(PARAM_NAMES), dtype=bool)
-    sd = np.zeros(len(PARAM_NAMES))
-    for name, value in prior_sd.items():
-        free[PARAM_INDEX[name]], sd[PARAM_INDEX[name]] = True, value
-    prior = a_priori(vessel.beta, np.diag(sd**2), free)
+    free, P0 = prior_of(prior_sd)
+    prior = a_priori(vessel.beta, P0, free)
     for mission in range(1, missions + 1):
         for change in changes:
             if change.mission == mission:
@@ -304,8 +284,7 @@ def main(args: argparse.Namespace) -> int:
     """Run `usv learn`."""
     if args.missions < 1:
         raise UserError("--missions must be at least 1")
-    if not (args.rate > 0 and math.isfinite(args.rate)):
-        raise UserError("--rate must be a positive number of samples per second")
+    check_learning_rate(args.rate, PLANT_DT)
     if not (args.sensor_scale >= 0 and math.isfinite(args.sensor_scale)):
         raise UserError("--sensor-scale must be a number >= 0")
     try:
@@ -317,9 +296,6 @@ def main(args: argparse.Namespace) -> int:
     changes = parse_changes(args.change, args.missions)
     truth = scenario.vessel.beta if args.truth is None else read_truth(args.truth,
                                                                       scenario.vessel)
-    steps = round(1.0 / (args.rate * PLANT_DT))
-    if steps < 1 or not math.isclose(steps * PLANT_DT * args.rate, 1.0, rel_tol=1e-9):
-        raise UserError(f"--rate {args.rate:g} must divide the plant's {1 / PLANT_DT:g} Hz")
     print(TABLE_HEADER, flush=True)
     records = []
     for record in fly_missions(

@@ -4,11 +4,30 @@ from __future__ import annotations
 
 import argparse
 
+import numpy as np
+
 from algorithms.error_stats import plan_controllers, predict
+from algorithms.maneuvers import Plan
 from algorithms.plan_io import format_plan, plan_to_json
-from daemon.commands._shared import add_scenario_and_plan, load_scenario_and_plan, write_json
-from daemon.commands.predict import prediction_json
+from algorithms.scenario import Scenario
+from daemon.commands._shared import (
+    add_scenario_and_plan,
+    check_learning_rate,
+    load_scenario_and_plan,
+    parse_learn,
+    prior_of,
+    write_json,
+)
+from daemon.commands.predict import (
+    add_learn_arguments,
+    convergence_json,
+    convergence_table,
+    plan_convergence,
+    prediction_json,
+)
 from daemon.errors import UserError
+from sim.convergence_runs import MeasuredConvergence, measure_convergence, sample_points
+from sim.learning_runs import PLANT_DT, sitl_learning_runs
 from sim.montecarlo import run_plan
 from sim.validation import COMPONENTS, compare
 
@@ -20,7 +39,43 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--runs", type=int, default=1000, help="number of runs (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--dt", type=float, default=0.5, help="sample interval in seconds")
+    add_learn_arguments(p)
     p.set_defaults(func=run)
+
+
+def learning_monte_carlo(args: argparse.Namespace, scenario: Scenario, plan: Plan) -> int:
+    """``--learn``: the learner on every run's noisy plant data against the prediction."""
+    conv = plan_convergence(scenario, plan, args.learn, args.rate, args.dt)
+    free, P0 = prior_of(parse_learn(args.learn))
+    vessel = scenario.vessel
+    data = sitl_learning_runs(plan, plan_controllers(vessel, plan), vessel, vessel.W_s,
+                              runs=args.runs, rate_hz=args.rate, seed=args.seed)
+    measured = measure_convergence(data, vessel, vessel.beta, free, P0[np.ix_(free, free)],
+                                   sample_points(conv), np.random.default_rng(args.seed + 1))
+    print(f"plan {format_plan(plan)}: the learner on {args.runs} runs, data at {args.rate:g} Hz"
+          " (a priori estimates drawn from N(truth, P0))")
+    print(convergence_table(plan, conv, measured.std))
+    if args.json:
+        write_json(args.json, {
+            "scenario": scenario.name, "plan": plan_to_json(plan), "runs": args.runs,
+            "seed": args.seed, "predicted": convergence_json(conv),
+            "measured": measured_json(measured)})
+    if args.png:
+        from daemon.convergence_plots import plot_convergence
+
+        plot_convergence(args.png, conv, f"{scenario.name}: {format_plan(plan)}, "
+                         f"{args.runs} Monte Carlo runs of the learner", measured)
+        print(f"wrote {args.png}")
+    return 0
+
+
+def measured_json(measured: MeasuredConvergence) -> dict:
+    """The measured sd with its 95% interval and run count, per learning sample."""
+    def rows(x: np.ndarray) -> list:
+        return [[None if not np.isfinite(v) else float(v) for v in row] for row in x]
+
+    return {"std": rows(measured.std), "low": rows(measured.low), "high": rows(measured.high),
+            "runs": measured.runs.tolist()}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -29,7 +84,12 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--runs must be at least 2, got {args.runs}")
     if not round(args.dt / 0.02, 9).is_integer():
         raise UserError(f"--dt must be a multiple of the 0.02 s integration step, got {args.dt}")
+    if args.learn is not None:
+        parse_learn(args.learn)
+        check_learning_rate(args.rate, PLANT_DT)
     scenario, plan = load_scenario_and_plan(args)
+    if args.learn is not None:
+        return learning_monte_carlo(args, scenario, plan)
     pred = predict(plan, scenario.vessel, dt=args.dt)
     mc = run_plan(
         plan,

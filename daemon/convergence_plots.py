@@ -1,0 +1,45 @@
+"""Figure 4-8: each free parameter's predicted standard deviation over a plan, one panel each."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from algorithms.convergence import ConvergencePrediction
+from sim.convergence_runs import MeasuredConvergence
+
+
+def plot_convergence(path: Path, pred: ConvergencePrediction, title: str,
+                     measured: MeasuredConvergence | None = None) -> None:
+    """Predicted sd (correlated, inverse-Wishart) against plan time, with the Monte Carlo
+    learner's measured sd and its 95% band if given; maneuver ends marked."""
+    names = pred.names
+    fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.6 * len(names)), squeeze=False,
+                             sharex=True)
+    for p, (ax, name) in enumerate(zip(axes[:, 0], names, strict=True)):
+        t = np.r_[0.0, pred.t]
+        if measured is not None:
+            ax.plot(pred.t, measured.std[:, p], color="tab:red", lw=1.5, label="Monte Carlo")
+            ax.fill_between(pred.t, measured.low[:, p], measured.high[:, p], color="tab:red",
+                            alpha=0.2, lw=0)
+        ax.plot(t, np.r_[pred.prior_std[p], pred.std[:, p]], "--", color="tab:blue", lw=1.5,
+                label="correlated prediction")
+        ax.plot(pred.t, pred.std_iw[:, p], "-.", color="tab:purple", lw=1.2,
+                label="inverse Wishart")
+        for te in pred.t[pred.maneuver_end]:
+            ax.axvline(te, color="0.8", lw=0.8, zorder=0)
+        ax.set_ylabel(f"sd of {name}")
+        ax.set_ylim(0.0, 1.1 * pred.prior_std[p])
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=8, loc="upper right")
+    axes[-1, 0].set_xlabel("plan time (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
