@@ -43,9 +43,9 @@ def sample_points(pred: ConvergencePrediction) -> list[tuple[int, int]]:
     return out
 
 
-def _sample(data: LearningData, j: int) -> LearningData:
-    return LearningData(data.nu[j:j + 1], data.tau[j:j + 1], data.cos_psi[j:j + 1],
-                        data.sin_psi[j:j + 1], data.accel[j:j + 1], data.dt[j:j + 1])
+def _samples(data: LearningData, a: int, b: int) -> LearningData:
+    return LearningData(data.nu[a:b], data.tau[a:b], data.cos_psi[a:b], data.sin_psi[a:b],
+                        data.accel[a:b], data.dt[a:b])
 
 
 def measure_convergence(
@@ -57,12 +57,16 @@ def measure_convergence(
     points: list[tuple[int, int]],
     rng: np.random.Generator,
 ) -> MeasuredConvergence:
-    """The learner on every run's data (maneuver by maneuver, sample by sample), its free
-    parameters' spread at ``points`` (maneuver k, sample j within it). P0 is the n_free
+    """The learner on every run's data (maneuver by maneuver, in batches that end at the
+    samples asked for), its free parameters' spread at ``points`` (maneuver k, sample j
+    within it). P0 is the n_free
     a priori covariance; the estimates start at truth + N(0, P0), with information P0^-1."""
     free = np.asarray(free, dtype=bool)
     info0 = np.linalg.inv(P0)
     chol = np.linalg.cholesky(P0)
+    wanted: dict[int, list[int]] = {}
+    for k, j in points:
+        wanted.setdefault(k, []).append(j)
     where = {p: i for i, p in enumerate(points)}
     est = np.full((len(runs), len(points), int(free.sum())), np.nan)
     for r, run in enumerate(runs):
@@ -70,8 +74,15 @@ def measure_convergence(
         beta[free] += chol @ rng.standard_normal(int(free.sum()))
         estimate = ParameterEstimate(beta, free, info0)
         for k, data in enumerate(run):
-            for j in range(len(data)):
-                estimate = batch_update(estimate, _sample(data, j), vessel.W_nu, vessel.W_s)
+            done = 0
+            for j in [*sorted(set(wanted.get(k, []))), len(data) - 1]:
+                if j >= len(data) or j < done:
+                    continue
+                # batches end at the samples asked for: least squares does not depend on
+                # how the samples are batched (4.28), so this is sample by sample
+                estimate = batch_update(estimate, _samples(data, done, j + 1), vessel.W_nu,
+                                        vessel.W_s)
+                done = j + 1
                 i = where.get((k, j))
                 if i is not None:
                     est[r, i] = estimate.beta[free]
