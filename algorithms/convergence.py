@@ -46,7 +46,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve, cholesky, eigh, solve_triangular
+from numba import njit
+from scipy.linalg import cho_factor, cho_solve
 
 from algorithms.control import Controller
 from algorithms.error_stats import HEADING, ErrorPrediction, ManeuverDynamics, termination_map
@@ -89,10 +90,11 @@ class LearningProblem:
     ``free`` (10,) bool; ``P0`` (n_free, n_free) the a priori covariance of the free block;
     ``noise`` (3,) the per-channel noise variance W_c of (4.34) at the learning interval;
     ``rate_hz`` the learning-data rate. Derived: ``xi_map`` (d, 7) maps phi to the stacked,
-    noise-scaled regressors xi of the channels with free parameters, ``placement`` (d, n_free)
-    puts them into the information Lambda = P0^-1 + placement^T R_xi placement, and
-    ``same_channel`` (d, d) marks the pairs of xi within one channel (the only products the
-    channels' separate regressions (4.30) sum), and ``block_size`` (n_free,) is each
+    noise-scaled regressors xi of the channels with free parameters; xi row i is free
+    parameter ``column[i]`` in channel ``channel[i]``, so the information is Lambda = P0^-1 +
+    the sum of xi_i xi_j over the pairs in one channel (the channels' separate regressions
+    (4.30)) placed at (column[i], column[j]); ``info_prior`` is P0^-1 of the free block (the
+    thesis's W P0^-1 per channel, divided by W, 4.105), and ``block_size`` (n_free,) is each
     parameter's m in the inverse-Wishart factor (4.52).
     Build with ``learning_problem``.
     """
@@ -102,8 +104,9 @@ class LearningProblem:
     noise: np.ndarray
     rate_hz: float
     xi_map: np.ndarray
-    placement: np.ndarray
-    same_channel: np.ndarray
+    channel: np.ndarray
+    column: np.ndarray
+    info_prior: np.ndarray
     block_size: np.ndarray
 
     @property
@@ -115,11 +118,6 @@ class LearningProblem:
     def interval(self) -> float:
         """Seconds covered by one learning sample."""
         return 1.0 / self.rate_hz
-
-    @property
-    def prior_information(self) -> np.ndarray:
-        """P0^-1 of the free block: the thesis's W P0^-1 per channel, divided by W (4.105)."""
-        return cho_solve(cho_factor(self.P0), np.eye(len(self.P0)))
 
 
 def learning_problem(
@@ -146,21 +144,22 @@ def learning_problem(
         raise ValueError("P0 of the free parameters must be positive definite")
     noise = noise_variance(vessel.W_nu, vessel.W_s, np.array([1.0 / rate_hz]))[0]
     column = np.cumsum(free) - 1
-    rows, place, channel, size = [], [], [], np.zeros(n_free, dtype=int)
+    rows, channel, where, size = [], [], [], np.zeros(n_free, dtype=np.int64)
     for c in range(3):
         params = np.flatnonzero(CHANNEL_MASK[c] & free)
         for i in params:
             rows.append(REGRESSOR_MAP[c][:, i] / math.sqrt(noise[c]))
-            e = np.zeros(n_free)
-            e[column[i]] = 1.0
-            place.append(e)
             channel.append(c)
+            where.append(column[i])
         size[column[params]] = np.maximum(size[column[params]], len(params))
-    return LearningProblem(free=_frozen(free).astype(bool), P0=_frozen(0.5 * (P0 + P0.T)),
+    P0 = 0.5 * (P0 + P0.T)
+    return LearningProblem(free=_frozen(free).astype(bool), P0=_frozen(P0),
                            noise=_frozen(noise), rate_hz=float(rate_hz),
-                           xi_map=_frozen(np.array(rows)), placement=_frozen(np.array(place)),
-                           same_channel=_frozen(np.equal.outer(channel, channel)),
-                           block_size=size)
+                           xi_map=_frozen(np.array(rows)),
+                           channel=_readonly(np.array(channel, dtype=np.int64)),
+                           column=_readonly(np.array(where, dtype=np.int64)),
+                           info_prior=_frozen(cho_solve(cho_factor(P0), np.eye(n_free))),
+                           block_size=_readonly(size))
 
 
 # ----------------------------------------------------------- the moments of R, incrementally
@@ -194,10 +193,9 @@ def start(problem: LearningProblem | int, error_dim: int = N_ERROR) -> Convergen
 
 def propagate(state: ConvergenceState, F: np.ndarray) -> ConvergenceState:
     """The running sums carried through the error's transition F (s x s): e -> F e."""
-    d = state.moment.shape[0]
-    Fk = np.kron(F, np.eye(d))
-    return ConvergenceState(state.n, state.moment, state.cov4, _frozen(Fk @ state.G @ Fk.T),
-                            _frozen(Fk @ state.H))
+    G, H = state.G.copy(), state.H.copy()
+    _propagate(G, H, np.ascontiguousarray(F, dtype=float))
+    return ConvergenceState(state.n, state.moment, state.cov4, _frozen(G), _frozen(H))
 
 
 def add_sample(
@@ -208,35 +206,115 @@ def add_sample(
 
     E[R] gains cov(xi) + mean mean^T (4.50); cov(R_ij, R_kl) gains the sample's own fourth
     moments and, twice (symmetrised), its covariance with every earlier sample by Isserlis'
-    theorem with V_nm = C F Sigma_m C_m^T (4.46).
+    theorem with V_nm = C F Sigma_m C_m^T (4.46) (``_add``).
     """
-    d = len(mean)
-    X = cov @ C.T  # (s, d)
-    S = C @ X  # cov(xi_n)
-    Ck = np.kron(C, np.eye(d))
-    Q = (Ck @ state.G @ Ck.T).reshape(d, d, d, d)  # Q[i,k,j,l] = sum V_ik V_jl
-    h = (Ck @ state.H).reshape(d, d, d)  # h[j,l,k] = sum V_jl mean_m,k
-    L = Q.transpose(0, 2, 1, 3) + Q.transpose(0, 2, 3, 1)
-    L += np.einsum("i,jlk->ijkl", mean, h) + np.einsum("i,jkl->ijkl", mean, h)
-    L += np.einsum("j,ilk->ijkl", mean, h) + np.einsum("j,ikl->ijkl", mean, h)
-    M = S + np.outer(mean, mean)
-    Mm = np.outer(mean, mean)
-    D = np.einsum("ik,jl->ijkl", M, M) - np.einsum("ik,jl->ijkl", Mm, Mm)
-    D = D + D.transpose(0, 1, 3, 2)
-    cov4 = state.cov4 + D + L + L.transpose(2, 3, 0, 1)
-    x = X.reshape(-1)
-    return ConvergenceState(
-        state.n + 1, _frozen(state.moment + M), _frozen(cov4),
-        _frozen(state.G + np.outer(x, x)), _frozen(state.H + np.outer(x, mean)),
-    )
+    moment, cov4, G, H = (x.copy() for x in (state.moment, state.cov4, state.G, state.H))
+    _add(moment, cov4, G, H, *(np.ascontiguousarray(x, dtype=float) for x in (C, mean, cov)))
+    return ConvergenceState(state.n + 1, _frozen(moment), _frozen(cov4), _frozen(G),
+                            _frozen(H))
+
+
+@njit(cache=True)
+def _propagate(G: np.ndarray, H: np.ndarray, F: np.ndarray) -> None:
+    """G <- (F (x) I) G (F (x) I)^T, H <- (F (x) I) H in place (indices (alpha, k))."""
+    s = F.shape[0]
+    d = G.shape[0] // s
+    n = G.shape[0]
+    T = np.zeros((n, n))
+    Hn = np.zeros(H.shape)
+    for al in range(s):
+        for a in range(s):
+            f = F[al, a]
+            if f == 0.0:
+                continue
+            for k in range(d):
+                row, src = al * d + k, a * d + k
+                for c in range(n):
+                    T[row, c] += f * G[src, c]
+                for c in range(d):
+                    Hn[row, c] += f * H[src, c]
+    for r in range(n):
+        for be in range(s):
+            for l in range(d):  # noqa: E741
+                total = 0.0
+                for b in range(s):
+                    total += F[be, b] * T[r, b * d + l]
+                G[r, be * d + l] = total
+    H[:] = Hn
+
+
+@njit(cache=True)
+def _add(moment: np.ndarray, cov4: np.ndarray, G: np.ndarray, H: np.ndarray, C: np.ndarray,
+         mean: np.ndarray, cov: np.ndarray) -> None:
+    """``add_sample`` in place: Q[i,k,j,l] = sum_m V_ik V_jl and h[j,l,k] = sum_m V_jl
+    mean_m,k from the running sums, then the fourth moments of Isserlis' theorem."""
+    d, s = C.shape
+    X = np.zeros((s, d))  # cov C^T
+    for al in range(s):
+        for k in range(d):
+            for be in range(s):
+                X[al, k] += cov[al, be] * C[k, be]
+    M = np.zeros((d, d))  # E[xi xi^T]
+    for i in range(d):
+        for k in range(d):
+            total = mean[i] * mean[k]
+            for al in range(s):
+                total += C[i, al] * X[al, k]
+            M[i, k] = total
+    # CG[(i,k), (be,l)] = sum_al C[i, al] G[(al,k), (be,l)]
+    n = s * d
+    CG = np.zeros((d * d, n))
+    for i in range(d):
+        for al in range(s):
+            c = C[i, al]
+            if c == 0.0:
+                continue
+            for k in range(d):
+                for col in range(n):
+                    CG[i * d + k, col] += c * G[al * d + k, col]
+    Q = np.zeros((d, d, d, d))
+    h = np.zeros((d, d, d))
+    for j in range(d):
+        for be in range(s):
+            c = C[j, be]
+            if c == 0.0:
+                continue
+            for i in range(d):
+                for k in range(d):
+                    for l in range(d):  # noqa: E741
+                        Q[i, k, j, l] += c * CG[i * d + k, be * d + l]
+            for l in range(d):  # noqa: E741
+                for k in range(d):
+                    h[j, l, k] += c * H[be * d + l, k]
+    L = np.empty((d, d, d, d))
+    for i in range(d):
+        for j in range(d):
+            for k in range(d):
+                for l in range(d):  # noqa: E741
+                    L[i, j, k, l] = (Q[i, k, j, l] + Q[i, l, j, k]
+                                     + mean[i] * (h[j, l, k] + h[j, k, l])
+                                     + mean[j] * (h[i, l, k] + h[i, k, l]))
+    for i in range(d):
+        for j in range(d):
+            for k in range(d):
+                for l in range(d):  # noqa: E741
+                    own = (M[i, k] * M[j, l] + M[i, l] * M[j, k]
+                           - 2.0 * mean[i] * mean[j] * mean[k] * mean[l])
+                    cov4[i, j, k, l] += own + L[i, j, k, l] + L[k, l, i, j]
+    for i in range(d):
+        for k in range(d):
+            moment[i, k] += M[i, k]
+    for al in range(s):
+        for k in range(d):
+            x = X[al, k]
+            for c in range(d):
+                H[al * d + k, c] += x * mean[c]
+            for be in range(s):
+                for l in range(d):  # noqa: E741
+                    G[al * d + k, be * d + l] += x * X[be, l]
 
 
 # ------------------------------------------------------------------------- E[R^-1] (4.3.8)
-
-
-def _vech_index(m: int) -> tuple[np.ndarray, np.ndarray]:
-    """Row and column of each distinct element of a symmetric m x m matrix (4.75)."""
-    return np.triu_indices(m)
 
 
 def inverse_hessians(R: np.ndarray) -> np.ndarray:
@@ -244,44 +322,117 @@ def inverse_hessians(R: np.ndarray) -> np.ndarray:
 
     r holds the distinct elements of the symmetric R (R11, R12, ..., R22, ... row by row of
     the upper triangle) and f(r) those of R^-1. With S = R^-1 and E_a = dR/dr_a,
-    d^2 R^-1 / dr_a dr_b = S E_a S E_b S + S E_b S E_a S.
+    d^2 R^-1 / dr_a dr_b = S E_a S E_b S + S E_b S E_a S (``_hessians``).
     """
-    m = R.shape[0]
-    S = np.linalg.inv(R)
-    iu, ju = _vech_index(m)
-    K = len(iu)
-    E = np.zeros((K, m, m))
-    E[np.arange(K), iu, ju] = 1.0
-    E[np.arange(K), ju, iu] = 1.0
-    SE = np.einsum("pi,aij->apj", S, E)  # S E_a
-    SES = SE @ S
-    second = np.einsum("apj,bjq->abpq", SE, SES)  # S E_a S E_b S
-    full = second + second.transpose(1, 0, 2, 3)
-    return np.ascontiguousarray(full[:, :, iu, ju].transpose(2, 0, 1))
+    return _hessians(np.linalg.inv(np.asarray(R, dtype=float)))
 
 
 def expected_inverse(R_mean: np.ndarray, cov4: np.ndarray) -> np.ndarray:
-    """E[R^-1] ~ f(E[R]) + 1/2 sum_ab cov(r_a, r_b) H_ab (4.54)-(4.55), (4.83)-(4.84)."""
+    """E[R^-1] ~ f(E[R]) + 1/2 sum_ab cov(r_a, r_b) H_ab (4.54)-(4.55), (4.83)-(4.84), with
+    cov4[i, j, k, l] = cov(R_ij, R_kl)."""
+    return _expected_inverse(np.ascontiguousarray(R_mean, dtype=float),
+                             np.ascontiguousarray(cov4, dtype=float))
+
+
+@njit(cache=True)
+def _vech(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column of each distinct element of a symmetric m x m matrix (4.75)."""
+    K = m * (m + 1) // 2
+    iu, ju = np.empty(K, np.int64), np.empty(K, np.int64)
+    a = 0
+    for i in range(m):
+        for j in range(i, m):
+            iu[a], ju[a] = i, j
+            a += 1
+    return iu, ju
+
+
+@njit(cache=True)
+def _hessians(S: np.ndarray) -> np.ndarray:
+    """The Hessians of ``inverse_hessians`` from S = R^-1."""
+    m = S.shape[0]
+    iu, ju = _vech(m)
+    K = len(iu)
+    H = np.zeros((K, K, K))
+    for k in range(K):
+        p, q = iu[k], ju[k]
+        for a in range(K):
+            for b in range(K):
+                total = 0.0
+                # E_a = e_i e_j^T + e_j e_i^T (once on the diagonal); both orders of a, b
+                for (i, j) in ((iu[a], ju[a]), (ju[a], iu[a])):
+                    for (g, l) in ((iu[b], ju[b]), (ju[b], iu[b])):  # noqa: E741
+                        total += S[p, i] * S[j, g] * S[l, q] + S[p, g] * S[l, i] * S[j, q]
+                        if iu[b] == ju[b]:
+                            break
+                    if iu[a] == ju[a]:
+                        break
+                H[k, a, b] = total
+    return H
+
+
+@njit(cache=True)
+def _expected_inverse(R_mean: np.ndarray, cov4: np.ndarray) -> np.ndarray:
     m = R_mean.shape[0]
-    iu, ju = _vech_index(m)
-    cov_r = cov4[iu, ju][:, iu, ju]
-    H = inverse_hessians(R_mean)
-    f = np.linalg.inv(R_mean)[iu, ju] + 0.5 * np.einsum("ab,kab->k", cov_r, H)
-    out = np.zeros((m, m))
-    out[iu, ju] = f
-    out[ju, iu] = f
+    S = np.linalg.inv(R_mean)
+    H = _hessians(S)
+    iu, ju = _vech(m)
+    K = len(iu)
+    out = S.copy()
+    for k in range(K):
+        extra = 0.0
+        for a in range(K):
+            for b in range(K):
+                extra += cov4[iu[a], ju[a], iu[b], ju[b]] * H[k, a, b]
+        out[iu[k], ju[k]] += 0.5 * extra
+        if iu[k] != ju[k]:
+            out[ju[k], iu[k]] += 0.5 * extra
     return out
 
 
+@njit(cache=True)
 def _at_most(P: np.ndarray, P0: np.ndarray) -> np.ndarray:
     """P with every direction where it exceeds P0 clipped to P0 (P <= P0 in the PSD order)."""
-    L = cholesky(P0, lower=True)
-    Y = solve_triangular(L, solve_triangular(L, P, lower=True).T, lower=True)
-    w, V = eigh(0.5 * (Y + Y.T))
+    try:
+        np.linalg.cholesky(P0 - P)
+        return P
+    except Exception:  # numba raises LinAlgError; it catches only Exception
+        pass
+    L = np.linalg.cholesky(P0)
+    Li = np.linalg.inv(L)
+    Y = Li @ P @ Li.T
+    w, V = np.linalg.eigh(0.5 * (Y + Y.T))
     if w.max() <= 1.0:
         return P
     LV = L @ V
     return (LV * np.minimum(w, 1.0)) @ LV.T
+
+
+@njit(cache=True)
+def _covariances(moment: np.ndarray, cov4: np.ndarray, channel: np.ndarray,
+                 column: np.ndarray, info_prior: np.ndarray, P0: np.ndarray, n: int,
+                 block: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``parameter_covariance``'s (correlated, inverse-Wishart, zeroth order): xi row i is
+    parameter column[i] in channel channel[i]; only products within a channel count."""
+    d, m = moment.shape[0], info_prior.shape[0]
+    R_mean = info_prior.copy()
+    cov_R = np.zeros((m, m, m, m))
+    for i in range(d):
+        for j in range(d):
+            if channel[i] != channel[j]:
+                continue
+            R_mean[column[i], column[j]] += moment[i, j]
+            for k in range(d):
+                for l in range(d):  # noqa: E741
+                    if channel[k] == channel[l]:
+                        cov_R[column[i], column[j], column[k], column[l]] += cov4[i, j, k, l]
+    R_mean = 0.5 * (R_mean + R_mean.T)
+    mean_inv = np.linalg.inv(R_mean)
+    cov = _at_most(_expected_inverse(R_mean, cov_R), P0)
+    factor = np.empty(m)
+    for a in range(m):
+        factor[a] = np.sqrt(n / (n - block[a] - 1.0)) if n > block[a] + 1 else np.nan
+    return cov, mean_inv * np.outer(factor, factor), mean_inv
 
 
 @dataclass(frozen=True, eq=False)
@@ -309,61 +460,122 @@ class ParameterPrediction:
 def parameter_covariance(state: ConvergenceState, problem: LearningProblem) -> ParameterPrediction:
     """P_N = W E[R^-1] per channel (4.34), here E[Lambda^-1] of the noise-scaled information
     Lambda = P0^-1 + R_xi (4.105), which is the same per channel and the learner's weighted
-    least squares where channels share the wind parameters."""
-    E, same = problem.placement, problem.same_channel
-    R_mean = problem.prior_information + E.T @ (state.moment * same) @ E
-    R_mean = 0.5 * (R_mean + R_mean.T)
-    cov4 = state.cov4 * same[:, :, None, None] * same[None, None, :, :]
-    cov4 = np.einsum("ia,jb,kc,le,ijkl->abce", E, E, E, E, cov4, optimize=True)
-    mean_inv = np.linalg.inv(R_mean)
-    cov = _at_most(expected_inverse(R_mean, cov4), problem.P0)
-    n, m = state.n, problem.block_size
-    with np.errstate(divide="ignore", invalid="ignore"):
-        factor = np.where(n > m + 1, np.sqrt(n / (n - m - 1.0)), np.nan)
-    cov_iw = mean_inv * np.outer(factor, factor)
-    return ParameterPrediction(n, _frozen(cov), _frozen(cov_iw), _frozen(mean_inv))
+    least squares where channels share the wind parameters (``_covariances``)."""
+    cov, cov_iw, mean_inv = _covariances(
+        state.moment, state.cov4, problem.channel, problem.column, problem.info_prior,
+        problem.P0, state.n, problem.block_size)
+    return ParameterPrediction(state.n, _frozen(cov), _frozen(cov_iw), _frozen(mean_inv))
 
 
 # ------------------------------------------------------------------ the vessel's maneuvers
 
 
-def learning_data_statistics(
-    problem: LearningProblem, m: Maneuver, ctrl: Controller, tau: float,
-    mean: np.ndarray, cov: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """C (d, 6) and the mean (d,) of xi = xi_map phi at time tau of maneuver m, from the
-    predicted error's mean and covariance there (4.98)-(4.100)."""
-    psi = m.start[2] + m.nu_r[2] * tau + mean[HEADING]
-    k = math.exp(-0.5 * max(float(cov[HEADING, HEADING]), 0.0))
-    c, s = math.cos(psi) * k, math.sin(psi) * k
-    C = np.zeros((len(PHI), N_ERROR))
-    C[:3, :3] = np.eye(3)
-    C[3:5] = -ctrl.K
-    C[5, HEADING], C[6, HEADING] = -s, c
-    phi = np.concatenate([m.nu_r + mean[:3], ctrl.tau_ff - ctrl.K @ mean, [c, s]])
-    return problem.xi_map @ C, problem.xi_map @ phi
-
-
 def sample_times(duration: float, interval: float) -> np.ndarray:
     """Start times tau of the learning samples of a maneuver: one every ``interval`` from its
     start, a partial interval at its end dropped (as ``sim.learning_runs`` takes them)."""
-    return np.arange(0.0, duration - interval + 1e-9, interval) if duration >= interval - 1e-9 \
-        else np.zeros(0)
+    if duration < interval - 1e-9:
+        return np.zeros(0)
+    return np.arange(0.0, duration - interval + 1e-9, interval)
 
 
+@njit(cache=True)
+def _statistics(xi_map: np.ndarray, K: np.ndarray, nu_r: np.ndarray, tau_ff: np.ndarray,
+                psi_r: float, mean: np.ndarray, cov: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """C (d, 6) and the mean (d,) of xi = xi_map phi where the reference heading is psi_r and
+    the error has this mean and covariance (4.98)-(4.100); cos psi and sin psi linearised at
+    the mean heading with the Gaussian factor e^{-sigma^2/2} (exact for their means and
+    their covariance with e0)."""
+    psi = psi_r + mean[HEADING]
+    k = np.exp(-0.5 * max(cov[HEADING, HEADING], 0.0))
+    c, s = np.cos(psi) * k, np.sin(psi) * k
+    C = np.zeros((7, N_ERROR))
+    phi = np.zeros(7)
+    for i in range(3):
+        C[i, i] = 1.0
+        phi[i] = nu_r[i] + mean[i]
+    for i in range(2):
+        phi[3 + i] = tau_ff[i]
+        for j in range(N_ERROR):
+            C[3 + i, j] = -K[i, j]
+            phi[3 + i] -= K[i, j] * mean[j]
+    C[5, HEADING], C[6, HEADING] = -s, c
+    phi[5], phi[6] = c, s
+    d = xi_map.shape[0]
+    Cx, xi = np.zeros((d, N_ERROR)), np.zeros(d)
+    for r in range(d):
+        for p in range(7):
+            w = xi_map[r, p]
+            if w != 0.0:
+                xi[r] += w * phi[p]
+                for j in range(N_ERROR):
+                    Cx[r, j] += w * C[p, j]
+    return Cx, xi
+
+
+@njit(cache=True)
 def _interpolate(tau: np.ndarray, x: np.ndarray, at: float) -> np.ndarray:
     """x at time ``at``, linear between the prediction's samples (held beyond the last)."""
-    j = int(np.searchsorted(tau, at, side="right")) - 1
+    j = np.searchsorted(tau, at, side="right") - 1
     if j >= len(tau) - 1:
-        return x[-1]
+        return x[len(tau) - 1].copy()
     w = (at - tau[j]) / (tau[j + 1] - tau[j])
     return (1.0 - w) * x[j] + w * x[j + 1]
+
+
+@njit(cache=True)
+def _leg(moment: np.ndarray, cov4: np.ndarray, G: np.ndarray, H: np.ndarray,
+         xi_map: np.ndarray, K: np.ndarray, nu_r: np.ndarray, tau_ff: np.ndarray, psi0: float,
+         mids: np.ndarray, tau: np.ndarray, mean: np.ndarray, cov: np.ndarray,
+         F_first: np.ndarray, F_step: np.ndarray, F_end: np.ndarray, keep: bool
+         ) -> tuple[np.ndarray, ...]:
+    """``advance_leg``: the sums after the leg (new arrays), and after each sample if
+    ``keep``."""
+    moment, cov4, G, H = moment.copy(), cov4.copy(), G.copy(), H.copy()
+    n = len(mids) if keep else 0
+    s_moment, s_cov4 = np.empty((n, *moment.shape)), np.empty((n, *cov4.shape))
+    s_G, s_H = np.empty((n, *G.shape)), np.empty((n, *H.shape))
+    for i in range(len(mids)):
+        _propagate(G, H, F_first if i == 0 else F_step)
+        e = _interpolate(tau, mean, mids[i])
+        S = _interpolate(tau, cov, mids[i])
+        C, xi = _statistics(xi_map, K, nu_r, tau_ff, psi0 + nu_r[2] * mids[i], e, S)
+        _add(moment, cov4, G, H, C, xi, S)
+        if keep:
+            s_moment[i], s_cov4[i], s_G[i], s_H[i] = moment, cov4, G, H
+    _propagate(G, H, F_end)
+    return moment, cov4, G, H, s_moment, s_cov4, s_G, s_H
+
+
+def _transitions(dyn: ManeuverDynamics, m: Maneuver, interval: float, n: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """e^{A0 h} to the first sample's middle, between samples, and from the last sample's
+    middle through the termination map (3.6.6) to the maneuver's end, kept in the
+    maneuver's cache."""
+    key = ("convergence", m.letter, round(interval, 12), n, round(m.duration, 12))
+    out = dyn.cache.get(key)
+    if out is None:
+        def e(h: float) -> np.ndarray:
+            return dyn.cached_integrator(h)[0] if h > 0.0 else np.eye(N_ERROR)
+
+        tail = e(m.duration - (n - 0.5) * interval if n else m.duration)
+        T = termination_map(m.letter, m.nu_r)
+        out = tuple(np.ascontiguousarray(x) for x in (
+            e(0.5 * interval), e(interval), tail if T is None else T @ tail))
+        dyn.cache[key] = out
+    return out
+
+
+def _readonly(x: np.ndarray) -> np.ndarray:
+    x.flags.writeable = False
+    return x
 
 
 @dataclass(frozen=True, eq=False)
 class LegConvergence:
     """One maneuver's learning samples: the end of each sample's interval (tau), the state
-    after each sample, and the state at the maneuver's end (after its termination map)."""
+    after each sample (empty unless asked for), and the state at the maneuver's end (after
+    its termination map)."""
 
     tau: np.ndarray
     states: tuple[ConvergenceState, ...]
@@ -379,6 +591,8 @@ def advance_leg(
     tau: np.ndarray,
     mean: np.ndarray,
     cov: np.ndarray,
+    *,
+    keep_samples: bool = False,
 ) -> LegConvergence:
     """The prediction through one maneuver, from the state at its start.
 
@@ -388,23 +602,20 @@ def advance_leg(
     the prediction's samples; the thesis sums at the prediction's own samples by the
     trapezoidal rule, which ties the learning rate to the prediction's step. Between samples
     the running sums pass through e^{A0 h}, at the end through the termination map (3.6.6).
+    Compiled (``_leg``); ``keep_samples`` also returns the state after every sample.
     """
     interval = problem.interval
     starts = sample_times(m.duration, interval)
-    states = []
-    now = 0.0
-    for t0 in starts.tolist():
-        mid = t0 + 0.5 * interval
-        state = propagate(state, dyn.cached_integrator(mid - now)[0]) if mid > now else state
-        now = mid
-        C, xi = learning_data_statistics(problem, m, ctrl, mid, _interpolate(tau, mean, mid),
-                                         _interpolate(tau, cov, mid))
-        state = add_sample(state, C, xi, _interpolate(tau, cov, mid))
-        states.append(state)
-    F = dyn.cached_integrator(m.duration - now)[0] if m.duration > now else np.eye(N_ERROR)
-    T = termination_map(m.letter, m.nu_r)
-    end = propagate(state, F if T is None else T @ F)
-    return LegConvergence(starts + interval, tuple(states), end)
+    n = len(starts)
+    out = _leg(state.moment, state.cov4, state.G, state.H, problem.xi_map, ctrl.K, m.nu_r,
+               ctrl.tau_ff, float(m.start[2]), starts + 0.5 * interval,
+               np.ascontiguousarray(tau, dtype=float), np.ascontiguousarray(mean, dtype=float),
+               np.ascontiguousarray(cov, dtype=float), *_transitions(dyn, m, interval, n),
+               keep_samples)
+    states = tuple(ConvergenceState(state.n + i + 1, *(_readonly(x[i]) for x in out[4:]))
+                   for i in range(len(out[4])))
+    end = ConvergenceState(state.n + n, *(_readonly(x) for x in out[:4]))
+    return LegConvergence(starts + interval, states, end)
 
 
 @dataclass(frozen=True)
@@ -439,7 +650,7 @@ def predict_convergence(
     for k, (m, ctrl, dyn) in enumerate(zip(plan.maneuvers, controllers, dynamics, strict=True)):
         sel = (errors.maneuver == k) & (errors.tau < m.duration - 1e-9)
         leg = advance_leg(state, problem, m, ctrl, dyn, errors.tau[sel], errors.mean[sel],
-                          errors.cov[sel])
+                          errors.cov[sel], keep_samples=True)
         t0 = plan.starts[k]
         for j, (tau, s) in enumerate(zip(leg.tau.tolist(), leg.states, strict=True)):
             p = parameter_covariance(s, problem)
