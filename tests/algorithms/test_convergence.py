@@ -3,6 +3,7 @@ the partitions, the prior as the bound, incrementality, and the CLI's --learn.""
 
 from __future__ import annotations
 
+import json
 import pickle
 from pathlib import Path
 
@@ -210,3 +211,23 @@ def test_bad_learn_input_is_one_clear_line(capsys, learn, message):
         assert main([command, FIG48, "--plan", PLAN, "--learn", learn]) == 2
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and "--learn" in err and message in err
+
+
+def test_predict_and_mc_with_learn_write_the_convergence(tmp_path, capsys):
+    """`usv predict --learn`: a row per maneuver, per-sample JSON (null where inverse-Wishart
+    is undefined), a PNG; `usv mc --learn` adds the learner's measured sd per sample."""
+    out, png = tmp_path / "p.json", tmp_path / "p.png"
+    assert main(["predict", FIG48, "--plan", PLAN, "--learn", "a11=0.1,a33=1,b3=0.04",
+                 "--json", str(out), "--png", str(png)]) == 0
+    text = capsys.readouterr().out
+    assert "a11 sd" in text and len([ln for ln in text.splitlines() if ln[:5].strip().isdigit()
+                                      ]) == 7
+    conv = json.loads(out.read_text())["convergence"]
+    assert conv["parameters"] == ["a11", "a33", "b3"] and conv["n"][-1] == len(conv["t"])
+    assert conv["std_inverse_wishart"][0] == [None, None, None]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    out = tmp_path / "mc.json"
+    assert main(["mc", FIG48, "--plan", PLAN, "--learn", "a11=0.1,b3=0.04", "--runs", "8",
+                 "--json", str(out)]) == 0
+    measured = json.loads(out.read_text())["measured"]
+    assert len(measured["std"]) == len(conv["t"]) and max(measured["runs"]) == 8
