@@ -24,9 +24,11 @@ def plot_convergence(path: Path, pred: ConvergencePrediction, title: str,
     for p, (ax, name) in enumerate(zip(axes[:, 0], names, strict=True)):
         t = np.r_[0.0, pred.t]
         if measured is not None:
-            ax.plot(pred.t, measured.std[:, p], color="tab:red", lw=1.5, label="Monte Carlo")
-            ax.fill_between(pred.t, measured.low[:, p], measured.high[:, p], color="tab:red",
-                            alpha=0.2, lw=0)
+            ok = np.isfinite(measured.std[:, p])  # samples most runs have
+            ax.plot(pred.t[ok], measured.std[ok, p], ".-", color="tab:red", lw=1.2, ms=4,
+                    label="Monte Carlo (95% band)")
+            ax.fill_between(pred.t[ok], measured.low[ok, p], measured.high[ok, p],
+                            color="tab:red", alpha=0.2, lw=0)
         ax.plot(t, np.r_[pred.prior_std[p], pred.std[:, p]], "--", color="tab:blue", lw=1.5,
                 label="correlated prediction")
         ax.plot(pred.t, pred.std_iw[:, p], "-.", color="tab:purple", lw=1.2,
