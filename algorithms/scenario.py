@@ -12,10 +12,15 @@ A scenario is a TOML file::
     nominal_yaw_rate_deg = 9.0       # R, deg/s
     trim_duration = 5.0              # s
     mean_force = [0.0, 0.0]          # optional (fU, fV) of the true environment
-    actuator = "limited"             # or "ideal": no thrust saturation, no servo slew
+    actuator = "limited"             # the default; "ideal": no thrust limit, no servo slew
 
     [[obstacles]]
     polygon = [[2.0, 1.0], [4.0, 1.0], [4.0, 3.0], [2.0, 3.0]]
+
+The default actuator is the vessel file's (limited thrust, slewing servo): the one the
+planner's saturation report, ``usv predict``, ``usv mc`` and ``usv sitl`` all use.
+``"ideal"`` is the thesis's idealisation, kept only as an explicit comparison (SITL cannot
+fly it: its thruster twin has the vessel's limits).
 
 Reading it is parsing and validation only (this module does no other I/O): every problem
 is a ScenarioError naming the file and key.
@@ -33,6 +38,10 @@ from shapely.geometry import Polygon
 from algorithms.maneuvers import Plan, PlanItem, Trim, build_plan, trim_library
 from algorithms.model import PARAM_INDEX, ActuatorLimits, ModelError, VesselModel, load_vessel
 from algorithms.toml_file import read_toml
+
+ACTUATORS = ("limited", "ideal")
+IDEAL_LIMITS = ActuatorLimits(np.inf, np.pi, np.inf)
+"""The thesis's actuator: any force, in any direction, at once."""
 
 
 class ScenarioError(ValueError):
@@ -52,6 +61,12 @@ class Scenario:
     R: float
     trim_duration: float
     obstacles: tuple[Polygon, ...]
+    actuator: str = "limited"
+    """One of ACTUATORS: "limited" flies the vessel file's limits, "ideal" none."""
+
+    def ideal_actuator(self) -> Scenario:
+        """This scenario on the thesis's ideal actuator (IDEAL_LIMITS), for comparison."""
+        return replace(self, vessel=replace(self.vessel, limits=IDEAL_LIMITS), actuator="ideal")
 
     def trims(self) -> dict[str, Trim]:
         """The trim library of this scenario's vessel and nominal speeds."""
@@ -126,9 +141,7 @@ def scenario_from_dict(data: dict, where: str, base: Path) -> Scenario:
         beta[[PARAM_INDEX["fU"], PARAM_INDEX["fV"]]] = _point(data, "mean_force", where, 2)
         vessel = vessel.with_beta(beta)
     actuator = data.get("actuator", "limited")
-    if actuator == "ideal":
-        vessel = replace(vessel, limits=ActuatorLimits(np.inf, np.pi, np.inf))
-    elif actuator != "limited":
+    if actuator not in ACTUATORS:
         raise ScenarioError(f"{where}: 'actuator' must be \"limited\" or \"ideal\"")
     start = _point(data, "start", where, 3)
     start[2] = math.radians(start[2])
@@ -145,7 +158,7 @@ def scenario_from_dict(data: dict, where: str, base: Path) -> Scenario:
     if not isinstance(raw, list):
         raise ScenarioError(f"{where}: 'obstacles' must be an array of tables [[obstacles]]")
     obstacles = tuple(_polygon(entry, k, where) for k, entry in enumerate(raw))
-    return Scenario(
+    scenario = Scenario(
         name=str(data.get("name", Path(where).stem)),
         vessel=vessel,
         start=start,
@@ -156,6 +169,7 @@ def scenario_from_dict(data: dict, where: str, base: Path) -> Scenario:
         trim_duration=trim_duration,
         obstacles=obstacles,
     )
+    return scenario.ideal_actuator() if actuator == "ideal" else scenario
 
 
 def load_scenario(path: str | Path) -> Scenario:

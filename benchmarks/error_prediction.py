@@ -21,12 +21,10 @@ from __future__ import annotations
 
 import sys
 import time
-from dataclasses import replace
 
 import numpy as np
 
 from algorithms.error_stats import plan_controllers, predict
-from algorithms.model import load_vessel
 from algorithms.plan_io import format_plan, parse_plan
 from algorithms.saturation import predicted_saturation
 from algorithms.scenario import load_scenario
@@ -63,7 +61,8 @@ def report(pred, mc, label: str) -> None:
 def main(runs: int) -> None:
     print(f"worst |sd_pred/sd_mc - 1| and worst |mean_pred - mean_mc|/sd_mc, {runs} runs")
     for path, text in CASES:
-        scenario = load_scenario(path)
+        real = load_scenario(path).vessel  # the scenario's actuator: the vessel's own
+        scenario = load_scenario(path).ideal_actuator()  # what the thesis's prediction assumes
         plan = scenario.plan(*parse_plan(text))
         vessel = scenario.vessel
         ctrls = plan_controllers(vessel, plan)
@@ -83,7 +82,6 @@ def main(runs: int) -> None:
         report(pred, mc_fast, "control at 50 Hz")
         print(f"  prediction {1e3 * t_pred:.1f} ms, {runs}-run Monte Carlo {mc.wall_time_s:.1f} s:"
               f" ratio {mc.wall_time_s / t_pred:,.0f}x")
-        real = replace(vessel, limits=load_vessel().limits)
         limit = real.limits.thrust_max
         counted = run_plan(plan, ctrls, vessel, runs=min(runs, 2000),
                            samples=(pred.maneuver, pred.tau), seed=7, count_above=limit)

@@ -15,12 +15,10 @@ plan's end, how often the thrust saturated and the mean time the plan took.
 from __future__ import annotations
 
 import sys
-from dataclasses import replace
 
 import numpy as np
 
 from algorithms.error_stats import plan_controllers, predict
-from algorithms.model import load_vessel
 from algorithms.plan_io import format_plan, parse_plan
 from algorithms.scenario import load_scenario
 from sim.montecarlo import run_plan
@@ -47,12 +45,10 @@ def row(label: str, mc, plan) -> str:
 
 
 def main(runs: int) -> None:
-    real_limits = load_vessel().limits
     for path, text in CASES:
-        scenario = load_scenario(path)
+        scenario = load_scenario(path).ideal_actuator()
         plan = scenario.plan(*parse_plan(text))
-        vessel = scenario.vessel
-        real = replace(vessel, limits=real_limits)
+        vessel, real = scenario.vessel, load_scenario(path).vessel
         ctrls = plan_controllers(vessel, plan)
         pred = predict(plan, vessel, controllers=ctrls)
         kw = dict(runs=runs, samples=(pred.maneuver, pred.tau), seed=7, keep_trajectories=runs)

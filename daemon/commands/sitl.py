@@ -179,10 +179,13 @@ def main(args: argparse.Namespace) -> int:
     if not (args.speed > 0 and math.isfinite(args.speed)) or args.speed > 20:
         raise UserError("--speed must be a number in (0, 20]")
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    scenario = load_scenario(args.scenario)
+    if scenario.actuator != "limited":
+        raise UserError(f"{args.scenario}: actuator \"{scenario.actuator}\" cannot be flown in "
+                        "SITL, whose thruster has the vessel's limits: remove the key")
     out = args.out
     if args.fresh:
         (out / "state" / "learned_model.json").unlink(missing_ok=True)
-    scenario = load_scenario(args.scenario)
     summaries = asyncio.run(run_sitl(Path(args.scenario), args.missions, args.speed,
                                      args.rate, out, args.seed, args.vehicle_id, args.idle,
                                      tuple(args.connect)))

@@ -4,14 +4,11 @@ path in a Monte Carlo of the nonlinear plant on the real actuator."""
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
 from algorithms.error_stats import plan_controllers, predict
 from algorithms.execution import PlanExecutor
-from algorithms.model import load_vessel
 from algorithms.plan_io import parse_plan
 from algorithms.scenario import load_scenario
 from sim.montecarlo import run_plan
@@ -50,7 +47,7 @@ def test_pacing_keeps_a_saturated_vessel_nearer_its_path():
     # median path deviation 0.585 m at the plan's rate, 0.382 m paced, 0.154 m with the
     # ideal actuator; the end's 95th-percentile miss 0.269 and 0.176 m).
     plan = SCENARIO.plan(*parse_plan("ec5c5a5a5b5aw(4.5,-1)"))
-    real = replace(SCENARIO.vessel, limits=load_vessel().limits)
+    real = SCENARIO.vessel  # the scenario's actuator: the vessel's real one
     ctrls = plan_controllers(SCENARIO.vessel, plan)
     pred = predict(plan, SCENARIO.vessel, controllers=ctrls)
     kw = dict(runs=200, samples=(pred.maneuver, pred.tau), seed=5, keep_trajectories=200)

@@ -5,15 +5,12 @@ that counts (ideal actuator) the commands above it."""
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 from scipy.stats import ncx2
 
 from algorithms.control import control_law
 from algorithms.error_stats import plan_controllers, predict
-from algorithms.model import load_vessel
 from algorithms.plan_io import format_plan, parse_plan
 from algorithms.planner import PlanningProblem, plan
 from algorithms.saturation import mean_commands, predicted_saturation, probability_outside
@@ -64,7 +61,7 @@ def test_expected_time_over_the_limit_matches_the_monte_carlo(scenario, plan_tex
     # samples 20.3%, 6.2%, 2.0% and at the planner's 0.5 s (coarser samples smear the
     # decay after each switch's jump, conservatively) 21.6%, 7.8%, 2.0%. Tolerances:
     # those gaps and about three times the 500-run Monte Carlo's spread over seeds.
-    sc = load_scenario(scenario)
+    sc = load_scenario(scenario).ideal_actuator()  # counted, not applied
     p = sc.plan(*parse_plan(plan_text))
     ctrls = plan_controllers(sc.vessel, p)
     fine = predict(p, sc.vessel, controllers=ctrls, dt=0.1)
@@ -79,10 +76,10 @@ def test_expected_time_over_the_limit_matches_the_monte_carlo(scenario, plan_tex
 
 
 def test_the_planner_and_the_daemon_say_when_a_plan_needs_more_thrust():
-    sc = load_scenario("scenarios/wall_backout.toml")
+    limited = load_scenario("scenarios/wall_backout.toml")  # the vessel's real actuator
+    sc = limited.ideal_actuator()
     ideal = plan(PlanningProblem.from_scenario(sc))
     assert ideal.saturation.describe().startswith("ideal actuator")
-    limited = replace(sc, vessel=replace(sc.vessel, limits=load_vessel().limits))
     result = plan(PlanningProblem.from_scenario(limited))
     assert result.saturation.exceeded and result.saturation.peak > 2.0
     assert format_plan(result.plan) == format_plan(ideal.plan)  # the search ignores the limit

@@ -6,7 +6,7 @@ runs) measured the prediction within 1.7 points of the Monte Carlo to t = 25 s. 
 runs the survival fraction has a standard error of at most 0.8 points, so the tolerance is
 1.7 + 3 x 0.8 points. The plant test uses 400 runs of the narrow passage's direct plan
 (measured rate about 0.6, standard error 2.4 points) and accepts the factor 1.5 of the
-issue on top of three standard errors.
+issue on top of three standard errors, on the thesis's ideal actuator.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def test_algorithm_6_matches_system_2_past_a_wall():
 
 
 def test_algorithm_7_matches_the_plant_on_the_narrow_gap():
-    sc = load_scenario("scenarios/narrow_passage.toml")
+    sc = load_scenario("scenarios/narrow_passage.toml").ideal_actuator()
     plan = sc.plan(*parse_plan("ew(6,0)"))
     obstacles, fp = ObstacleMap(sc.obstacles), Footprint()
     p_pred = plan_collision_probability(plan, sc.vessel, obstacles, fp)

@@ -5,7 +5,9 @@ disagreement over each plan: cross-track sd within 3.3%, cross-track mean within
 heading sd within 5.5%. With N = 2,000 runs a sample sd has relative standard error
 1/sqrt(2N) = 1.6% and a sample mean 1/sqrt(N) = 2.2% of the sd, so the tolerances below
 are the measured worst case plus three standard errors: a regression of the prediction
-fails them, sampling noise does not.
+fails them, sampling noise does not. Every check here is of the thesis's idealisation,
+the ideal actuator (``Scenario.ideal_actuator``): the real one's saturation is not in the
+prediction (benchmarks/actuator_vs_montecarlo.py measures it).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ HEADING_SD_TOL = 0.055 + 3 * 0.016
 def _against_monte_carlo(scenario: str, plan_text: str):
     """The plan's prediction against a RUNS-run Monte Carlo: (samples, cross-track and
     heading comparisons)."""
-    sc = load_scenario(scenario)
+    sc = load_scenario(scenario).ideal_actuator()
     plan = sc.plan(*parse_plan(plan_text))
     pred = predict(plan, sc.vessel)
     mc = run_plan(plan, plan_controllers(sc.vessel, plan), sc.vessel, runs=RUNS,
@@ -57,7 +59,7 @@ def test_prediction_matches_the_nonlinear_plant(scenario, plan_text):
 def test_thesis_linearisation_misses_the_start_from_rest():
     # The one-linearisation-per-maneuver mean of (3.74) is off by several sd after the
     # start from rest; this is why predict() relinearises at the mean.
-    sc = load_scenario("scenarios/eccbaw.toml")
+    sc = load_scenario("scenarios/eccbaw.toml").ideal_actuator()
     plan = sc.plan(*parse_plan("eccbaw"))
     pred = predict(plan, sc.vessel, linearize="reference")
     mc = run_plan(plan, plan_controllers(sc.vessel, plan), sc.vessel, runs=300,
