@@ -8,10 +8,15 @@ touches an obstacle is discarded; otherwise only its new legs are predicted (Alg
 with the gates of Algorithm 7, ``algorithms.collision.leg_with_gates``), and its cost is the
 expected time to success g = T / (1 - Phit) (3.148) with T discounted by cw on waypoint legs
 (3.146). f = (T + h) / (1 - Phit) with the visibility-graph heuristic h of 3.8.2, a lower
-bound of the final cost at least as tight as g + h. Children are evaluated lazily, when
-they reach the front of the queue (``plan``); the per-trim dynamics and their propagator
-caches are built once per planning call (``_Search``). The time-only mode uses g = T and
-skips the prediction.
+bound of the final cost at least as tight as g + h. A plan is a success only if the vessel
+ends within the goal tolerance, not only its reference (not in the thesis, whose goal test
+is the nominal end's): a node whose nominal end is in the goal region is also a terminal
+candidate of cost T / ((1 - Phit) P_goal), P_goal the predicted probability that the end
+position lies within ``success_tolerance`` of the goal (``goal_probability``). It stays in
+the search too, since a longer plan may end surer; P_goal <= 1 keeps every f a lower bound.
+Children are evaluated lazily, when they reach the front of the queue (``plan``); the
+per-trim dynamics and their propagator caches are built once per planning call
+(``_Search``). The time-only mode uses g = T and skips the prediction.
 """
 
 from __future__ import annotations
@@ -30,6 +35,8 @@ from shapely.geometry import Polygon
 from algorithms.collision import leg_with_gates, optimal_sample_time, plan_collision_probability
 from algorithms.control import Controller, design_controller
 from algorithms.error_stats import (
+    ALONG,
+    CROSS,
     HEADING,
     ErrorPrediction,
     ManeuverDynamics,
@@ -52,7 +59,7 @@ from algorithms.maneuvers import (
 )
 from algorithms.model import VesselModel
 from algorithms.obstacles import Footprint, ObstacleMap
-from algorithms.saturation import Saturation, predicted_saturation
+from algorithms.saturation import Saturation, predicted_saturation, probability_outside
 from algorithms.scenario import Scenario
 
 NO_PLAN_REASONS = frozenset({"start_in_obstacle", "goal_in_obstacle", "unreachable",
@@ -98,6 +105,10 @@ class PlanningProblem:
     cw: float = 1.0
     max_iterations: int = MAX_ITERATIONS
     max_step: float = 0.5
+    success_tolerance: float | None = None
+    """Radius about the goal that P_goal is the probability of ending in (default
+    ``goal_tolerance``; the daemon plans the nominal end to a share of its mission's
+    tolerance and asks P_goal of the whole)."""
     dominance_pruning: bool = True
     """Keep only the cheapest node per search cell (``_Search.cells``); False searches as
     Algorithm 8 is written, every node kept (the same plans on every scenario, 1.4-1.9x
@@ -110,6 +121,12 @@ class PlanningProblem:
             raise PlanError(f"waypoint discount cw must be in (0, 1], got {self.cw}")
         if self.max_iterations < 1:
             raise PlanError(f"max_iterations must be at least 1, got {self.max_iterations}")
+
+    @property
+    def success_radius(self) -> float:
+        """``success_tolerance``, or ``goal_tolerance`` when it is not given."""
+        return self.goal_tolerance if self.success_tolerance is None else (
+            self.success_tolerance)
 
     @property
     def offset(self) -> float:
@@ -157,6 +174,8 @@ class PlanResult:
     time_only: bool
     saturation: Saturation
     """The chosen plan's mean command against the vessel's thrust limit."""
+    p_goal: float = 1.0
+    """Predicted probability that the vessel ends within the success radius of the goal."""
 
 
 @dataclass
@@ -171,11 +190,23 @@ class _Node:
     T_cost: float
     log_clear: float
 
-    def cost(self, time_only: bool) -> float:
+    def cost(self, time_only: bool, p_goal: float = 1.0) -> float:
+        """T / ((1 - Phit) p_goal); p_goal 1 for a plan that goes on."""
         if time_only:
             return self.T_cost
-        p_clear = math.exp(self.log_clear)
-        return self.T_cost / p_clear if p_clear > 0 else math.inf
+        p_success = math.exp(self.log_clear) * p_goal
+        return self.T_cost / p_success if p_success > 0 else math.inf
+
+
+def goal_probability(pose: np.ndarray, mean: np.ndarray, cov: np.ndarray,
+                     goal: tuple[float, float], radius: float) -> float:
+    """P(|end position - goal| <= radius) for the error N(mean, cov) of e0 (along-track,
+    cross-track in the frame of the reference pose ``pose``) at a plan's end."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    gx, gy = goal[0] - pose[0], goal[1] - pose[1]
+    offset = np.array([c * gx + s * gy, -s * gx + c * gy])  # the goal in the reference frame
+    pos = slice(ALONG, CROSS + 1)
+    return 1.0 - probability_outside(mean[pos] - offset, cov[pos, pos], radius)
 
 
 @dataclass
@@ -414,15 +445,18 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
                    np.zeros((6, 6)), 0.0, 0.0, 0.0)]
     pending: list[tuple[int, str | Approach, float, np.ndarray, float, tuple]] = []
     cells: list[tuple] = [()]  # each node's search cell (the start's is never looked up)
-    queue: list[tuple[float, int, bool, int]] = [(h0, 0, True, 0)]
+    queue: list[tuple[float, int, int, int]] = [(h0, 0, _NODE, 0)]
     order = itertools.count(1)
     tree: list[np.ndarray] = []
     goal = np.asarray(problem.goal)
     best: dict[tuple, float] = {}
     iterations = 0
+    p_goals: dict[int, float] = {}
     while queue:
-        _, _, evaluated, i = heapq.heappop(queue)
-        if not evaluated:
+        _, _, kind, i = heapq.heappop(queue)
+        if kind == _GOAL:
+            return _result(search, nodes, i, iterations, tree, t0, p_goals[i])
+        if kind == _PENDING:
             parent_id, child, h, end, g_low, key = pending[i]
             g_max = best.get(key, math.inf)
             if g_max <= g_low:
@@ -439,13 +473,18 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
             nodes.append(node)
             cells.append(key)
             tree.append(path)
-            heapq.heappush(queue, (_f(node, h, time_only), next(order), True, len(nodes) - 1))
+            k = len(nodes) - 1
+            if np.hypot(*(node.pose[:2] - goal)) <= problem.goal_tolerance:
+                p_goals[k] = 1.0 if time_only else goal_probability(
+                    node.pose, node.mean, node.cov, problem.goal, problem.success_radius)
+                terminal = node.cost(time_only, p_goals[k])
+                if math.isfinite(terminal):  # before its _NODE entry at equal f
+                    heapq.heappush(queue, (terminal, next(order), _GOAL, k))
+            heapq.heappush(queue, (_f(node, h, time_only), next(order), _NODE, k))
             continue
         node = nodes[i]
         if i > 0 and best[cells[i]] < node.cost(time_only):
             continue  # dominated by a cheaper node that reached its cell after it
-        if i > 0 and np.hypot(*(node.pose[:2] - goal)) <= problem.goal_tolerance:
-            return _result(search, nodes, i, iterations, tree, t0)
         if iterations >= problem.max_iterations:
             raise NoPlanError("budget_exhausted", f"no plan: search budget of "
                               f"{problem.max_iterations} iterations exhausted")
@@ -462,9 +501,13 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
             if not math.isfinite(g + hn) or best.get(key, math.inf) <= g:
                 continue
             pending.append((i, child, hn, end, g, key))
-            heapq.heappush(queue, (f, next(order), False, len(pending) - 1))
+            heapq.heappush(queue, (f, next(order), _PENDING, len(pending) - 1))
     raise NoPlanError("unreachable", "no plan: every branch of the search collides "
                       "before reaching the goal")
+
+
+_PENDING, _NODE, _GOAL = 0, 1, 2
+"""Queue entries: a child not yet evaluated, a node to expand, a node's end as the plan."""
 
 
 def _f(node: _Node, h: float, time_only: bool) -> float:
@@ -475,7 +518,7 @@ def _f(node: _Node, h: float, time_only: bool) -> float:
 
 
 def _result(search: _Search, nodes: list[_Node], i: int, iterations: int,
-            tree: list[np.ndarray], t0: float) -> PlanResult:
+            tree: list[np.ndarray], t0: float, p_goal: float) -> PlanResult:
     p = search.problem
     chosen = _plan_of(nodes, i, p, search.trims)
     node = nodes[i]
@@ -486,12 +529,15 @@ def _result(search: _Search, nodes: list[_Node], i: int, iterations: int,
     else:
         p_hit = float(-math.expm1(node.log_clear))
     prediction = predict(chosen, p.vessel, controllers=controllers)
+    if search.time_only:  # judged on the chosen plan's prediction, as its Phit is
+        p_goal = goal_probability(prediction.ref_pose[-1], prediction.mean[-1],
+                                  prediction.cov[-1], p.goal, p.success_radius)
     saturation = predicted_saturation(prediction, controllers, p.vessel.limits.thrust_max)
     return PlanResult(
         plan=chosen,
         duration=chosen.duration,
         p_hit=p_hit,
-        cost=node.cost(search.time_only),
+        cost=node.cost(search.time_only, p_goal),
         prediction=prediction,
         iterations=iterations,
         wall_time_s=time.perf_counter() - t0,
@@ -499,6 +545,7 @@ def _result(search: _Search, nodes: list[_Node], i: int, iterations: int,
         waypoints=search.heuristic.waypoints,
         time_only=search.time_only,
         saturation=saturation,
+        p_goal=p_goal,
     )
 
 

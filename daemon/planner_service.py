@@ -57,6 +57,9 @@ class PlanJob:
     scenario: Scenario
     start: np.ndarray
     cw: float = 1.0
+    success_tolerance: float | None = None
+    """The mission's goal tolerance, which P_goal is computed for (the scenario's is the
+    share of it the nominal end may use)."""
 
 
 @dataclass(frozen=True)
@@ -67,6 +70,7 @@ class PlanOutcome:
     plan: Plan | None = None
     controllers: tuple = ()
     p_hit: float = 0.0
+    p_goal: float = 1.0
     cost: float = 0.0
     iterations: int = 0
     planner: str = ""
@@ -85,7 +89,8 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
     """Solve one job (runs in the worker process)."""
     try:
         problem = planner.PlanningProblem.from_scenario(job.scenario, start=job.start,
-                                                        start_letter="e", cw=job.cw)
+                                                        start_letter="e", cw=job.cw,
+                                                        success_tolerance=job.success_tolerance)
         result = planner.plan(problem)
         plan, pred = result.plan, result.prediction
         controllers = plan_controllers(job.scenario.vessel, plan)
@@ -94,7 +99,8 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
         return PlanOutcome(job.request_id, error=f"{type(exc).__name__}: {reason}")
     step = max(1, len(pred.t) // PATH_POINTS)
     return PlanOutcome(
-        job.request_id, plan, controllers, float(result.p_hit), float(result.cost),
+        job.request_id, plan, controllers, float(result.p_hit), float(result.p_goal),
+        float(result.cost),
         int(result.iterations), "algorithms.planner",
         tuple((float(x), float(y)) for x, y in pred.mean_pose[::step, :2]),
         tuple(float(s) for s in pred.std(CROSS)[::step]),
@@ -210,7 +216,8 @@ class PlannerService:
             model = model.with_beta(np.array(model_msg.value.beta))
         assert base is not None
         scenario = mission_scenario(base, mission.value, model)
-        return PlanJob(request.request_id, scenario, np.array(request.start, dtype=float), cw)
+        return PlanJob(request.request_id, scenario, np.array(request.start, dtype=float), cw,
+                       mission.value.goal_tolerance)
 
     async def _solve(self, request: PlanRequest) -> None:
         job = self._job(request)
@@ -253,7 +260,8 @@ class PlannerService:
             outcome.cross_track_std, outcome.request_id, outcome.planner)
         self.bus["plan"].publish(message)
         self._event(Severity.INFO, f"plan {message.plan} ({plan.duration:.1f} s, Phit "
-                    f"{outcome.p_hit:.3f}, cost {outcome.cost:.1f}) by {outcome.planner} "
+                    f"{outcome.p_hit:.3f}, P_goal {outcome.p_goal:.3f}, cost "
+                    f"{outcome.cost:.1f}) by {outcome.planner} "
                     f"in {wall_time_s:.2f} s")
         if outcome.saturation:
             self._event(Severity.WARNING, f"plan {message.plan}: {outcome.saturation}")

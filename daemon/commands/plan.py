@@ -37,6 +37,8 @@ def run(args: argparse.Namespace) -> int:
     result = plan(problem, time_only=args.time_only)
     print(f"plan {format_plan(result.plan)}: {result.duration:.1f} s, "
           f"predicted Phit {result.p_hit:.2%}, cost {result.cost:.1f} s")
+    print(f"predicted P_goal {result.p_goal:.2%} (ending within {problem.success_radius:g} m "
+          "of the goal; cost = T / ((1 - Phit) P_goal))")
     print(f"{result.iterations} iterations in {result.wall_time_s:.2f} s "
           f"({1e3 * result.wall_time_s / max(result.iterations, 1):.1f} ms per iteration; "
           f"{loaded:.2f} s before it to load the compiled planner)")
@@ -44,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         write_json(args.json, plan_to_json(
             result.plan, scenario=scenario.name, p_hit=result.p_hit, cost=result.cost,
-            time_only=args.time_only, iterations=result.iterations,
+            p_goal=result.p_goal, time_only=args.time_only, iterations=result.iterations,
             saturation=result.saturation.to_json(),
             prediction=prediction_json(result.prediction)))
         print(f"wrote {args.json}")

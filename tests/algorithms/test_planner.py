@@ -39,7 +39,8 @@ def robust():
 def test_the_plan_reaches_the_goal_clear_of_the_block(robust):
     end = robust.plan.end
     assert math.hypot(end[0] - 4.0, end[1]) <= 0.4
-    assert robust.cost == pytest.approx(robust.duration / (1 - robust.p_hit))
+    assert robust.cost == pytest.approx(robust.duration / ((1 - robust.p_hit) * robust.p_goal))
+    assert robust.p_goal > 0.99
     assert 0.0 <= robust.p_hit < 0.05
     poses = robust.plan.reference(np.linspace(0, robust.duration, 800))[1]
     assert not ObstacleMap((BLOCK,)).hull_hits(poses, Footprint()).any()

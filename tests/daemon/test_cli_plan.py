@@ -18,10 +18,11 @@ def test_plan_writes_png_and_a_json_plan_that_predict_accepts(tmp_path, capsys):
     assert main(["plan", NARROW, "--time-only", "--png", str(png), "--json", str(out)]) == 0
     text = capsys.readouterr().out
     assert "predicted Phit" in text and "iterations" in text
+    assert "predicted P_goal 100.00% (ending within 0.3 m of the goal" in text
     assert "the thrust limit 1" in text  # the scenarios' actuator: the vessel's real one
     assert png.stat().st_size > 20_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     data = json.loads(out.read_text())
-    assert data["time_only"] and data["plan"] == "ew(6,0)"
+    assert data["time_only"] and data["plan"] == "ew(6,0)" and data["p_goal"] > 0.999
     assert data["saturation"]["thrust_max"] == 1.0 and data["saturation"]["peak"] > 0
     assert main(["predict", NARROW, "--plan", str(out)]) == 0
     assert "40.0 s" in capsys.readouterr().out
