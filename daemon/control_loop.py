@@ -13,9 +13,16 @@ them), and then:
 
 * MANUAL: throttle and azimuth from the sticks;
 * HOLD: zero throttle, azimuth held;
-* AUTO: on entering (or on :meth:`ControlLoop.replan`), a PlanRequest from the current
-  pose; once the plan arrives, the plan executor (maneuver, reference, termination
-  criteria of 3.6.6), the shared control law (3.40) and the allocation of (tau_x, tau_y)
+* AUTO: on entering (or on :meth:`ControlLoop.replan`), a PlanRequest from the pose the
+  estimate predicts for when the plan will be ready (the last plan's latency ahead, with
+  the thruster off meanwhile: a vessel at rest still turns and drifts); once the plan
+  arrives, if the vessel is farther from the plan's start than PLAN_STALE_M or turned
+  from it by more than PLAN_STALE_DEG (by default 3 sd of that predicted start, at least
+  STALE_FLOOR_M and STALE_FLOOR_DEG: farther than its prediction could say, the plan
+  starts from where the vessel is not), a new PlanRequest (at most
+  MAX_STALE_REPLANS in a row, then the planner failsafe); else the plan executor
+  (maneuver, reference, termination criteria of 3.6.6), the shared control law (3.40)
+  and the allocation of (tau_x, tau_y)
   to signed thrust and an azimuth nearest the current one, saturated and slewed at the
   servo's rate. Poses, the applied thrust and times are collected per maneuver and handed
   to the learner when the maneuver ends;
@@ -34,6 +41,7 @@ from collections import deque
 import numpy as np
 
 from algorithms.allocation import allocate, slew_azimuth
+from algorithms.control import wrap_angle
 from algorithms.estimator import Estimate, EstimatorNoise, predict
 from algorithms.execution import PlanExecutor
 from algorithms.learning import LearningData, accelerations_from_pose
@@ -59,6 +67,15 @@ from drivers.common import StallTolerantClock
 
 TIMING_WINDOW = 600
 """Periods over which lateness percentiles are published (a minute at 10 Hz)."""
+STALE_SIGMAS = 3.0
+STALE_FLOOR_M = 0.1
+STALE_FLOOR_DEG = 10.0
+"""Floors of the stale-start limits: offsets the plans' controllers absorb within their
+first seconds (a plan's predicted cross-track sd is 5-10 cm; the vessel at rest turns a
+few degrees a second in the SITL plant's process noise)."""
+MAX_STALE_REPLANS = 5
+FIRST_PLAN_LATENCY_S = 1.0
+"""The planning latency assumed before a plan has arrived."""
 
 
 def empty_learning_data() -> LearningData:
@@ -115,6 +132,11 @@ class ControlLoop:
         self._judging = StallTolerantClock(self.period_ns)
         self._last_mode: ModeState | None = None
         self._replan = False
+        self._arrived: PlanReady | None = None
+        self._stale_replans = 0
+        self._requested_ns = 0
+        self._stale_limits = (STALE_FLOOR_M, math.radians(STALE_FLOOR_DEG))
+        self.plan_latency_s = FIRST_PLAN_LATENCY_S
         self._subs = {name: bus[name].subscribe(16) for name in
                       ("plan_ready", "plan_failure", "learner", "controllers", "model")}
 
@@ -167,13 +189,20 @@ class ControlLoop:
             self.modes.compass_stale_s = self.params["FS_CMP_TMO"]
             self.modes.positioning_stale_s = self.params["FS_POS_TMO"]
         rc = self.bus["rc"].latest
+        readiness = self.bus["planner_readiness"].latest
+        self.modes.planner_refusal = (None if readiness is None or readiness.value.ready
+                                      else readiness.value.reason)
         estimate = self._estimate(now)
         decision = self.modes.update(now, rc.value if rc else None, self._health(judged))
         replan, self._replan = self._replan and decision.mode is Mode.AUTO, False
         if replan and self.execution is not None:
             self._end_mission(now, estimate, reason="replaced by a new plan")
+        if decision.entered_auto:
+            self._stale_replans = 0
         if decision.entered_auto or replan:
             self._request_plan(now, estimate)
+        if self._arrived is not None and estimate is not None:
+            self._take_plan(now, self._arrived, estimate)
         if was_auto and decision.mode is not Mode.AUTO and self.execution is not None:
             reason = decision.failsafe or "left AUTO"
             self._end_mission(now, estimate, reason=f"aborted: {reason}")
@@ -206,9 +235,7 @@ class ControlLoop:
                 if name == "model":
                     self.vessel = self.vessel.with_beta(np.array(value.beta))
                 elif name == "plan_ready" and current and self.modes.mode is Mode.AUTO:
-                    self.execution = Execution(value, self.every,
-                                               float(self.limits.thrust_max))
-                    self._event(Severity.INFO, f"executing plan {value.message.plan}")
+                    self._arrived = value  # flown once the start is checked (_take_plan)
                 elif name == "plan_failure" and current:
                     self.modes.trip("planner_failure", value.reason)
                 elif name == "learner" and current and value.refused is not None:
@@ -217,6 +244,44 @@ class ControlLoop:
                       and isinstance(value, ControllerUpdate)):
                     self.execution.executor.replace_controllers(value.from_index,
                                                                 value.controllers)
+
+    def stale_start_limits(self, est: Estimate) -> tuple[float, float]:
+        """(distance m, heading rad) beyond which a plan's start, predicted as ``est``, is no
+        longer the vessel's: PLAN_STALE_M and PLAN_STALE_DEG, or where those are 0 (the
+        default), STALE_SIGMAS sd of ``est``, at least STALE_FLOOR_M and STALE_FLOOR_DEG."""
+        distance = STALE_SIGMAS * est.position_std()
+        heading = STALE_SIGMAS * est.heading_std()
+        distance, heading = max(distance, STALE_FLOOR_M), max(heading,
+                                                               math.radians(STALE_FLOOR_DEG))
+        if self.params is not None:
+            distance = self.params["PLAN_STALE_M"] or distance
+            heading = math.radians(self.params["PLAN_STALE_DEG"]) or heading
+        return distance, heading
+
+    def _take_plan(self, now: int, ready: PlanReady, est: Estimate) -> None:
+        """Fly the plan that arrived, or plan again if the vessel has left its start."""
+        self._arrived = None
+        if ready.request_id != self.request_id or self.modes.mode is not Mode.AUTO:
+            return
+        self.plan_latency_s = (now - self._requested_ns) / 1e9
+        start = ready.plan.start
+        moved = float(np.hypot(*(est.pose[:2] - start[:2])))
+        turned = abs(float(wrap_angle(est.pose[2] - start[2])))
+        limit_m, limit_rad = self._stale_limits
+        if moved <= limit_m and turned <= limit_rad:
+            self._stale_replans = 0
+            self.execution = Execution(ready, self.every, float(self.limits.thrust_max))
+            self._event(Severity.INFO, f"executing plan {ready.message.plan}")
+            return
+        what = (f"plan {ready.message.plan} starts {moved:.2f} m and "
+                f"{math.degrees(turned):.0f} deg from the vessel {self.plan_latency_s:.1f} s "
+                f"after its request (limits {limit_m:.2f} m, {math.degrees(limit_rad):.0f} deg)")
+        if self._stale_replans >= MAX_STALE_REPLANS:
+            self.modes.trip("planner_failure", f"{what}, after {self._stale_replans} re-plans")
+            return
+        self._stale_replans += 1
+        self._event(Severity.WARNING, f"{what}: re-planning from the current state")
+        self._request_plan(now, est)
 
     def _estimate(self, now: int) -> Estimate | None:
         """The latest fused estimate predicted to ``now``, also published on ``state``
@@ -251,10 +316,15 @@ class ControlLoop:
     def _request_plan(self, now: int, estimate: Estimate | None) -> None:
         self.request_id += 1
         self.execution = None
+        self._arrived = None
+        self._requested_ns = now
         if estimate is None:
             self.modes.trip("planner_failure", "no state estimate to plan from")
             return
-        pose = tuple(float(x) for x in estimate.pose)
+        ahead = predict(estimate, self.vessel, np.zeros(2), now / 1e9 + self.plan_latency_s,
+                        self.noise)
+        self._stale_limits = self.stale_start_limits(ahead)
+        pose = tuple(float(x) for x in ahead.pose)
         self.bus["plan_request"].publish(
             PlanRequest(now, self.request_id, pose, (0.0, 0.0, 0.0)))  # type: ignore[arg-type]
 

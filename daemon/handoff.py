@@ -44,8 +44,19 @@ class ControllerUpdate:
     controllers: tuple[Controller, ...]
 
 
+@dataclass(frozen=True)
+class PlannerReadiness:
+    """Whether the planner worker has loaded its compiled kernels: until it has, AUTO is
+    refused with ``reason`` (a first plan could otherwise wait on a compilation)."""
+
+    ready: bool
+    reason: str = "planner warming up"
+    warm_up_s: float = 0.0
+
+
 INTERNAL_TOPICS: dict[str, type] = {
     "plan_ready": PlanReady,  # planner service
+    "planner_readiness": PlannerReadiness,  # planner service
     "maneuver_data": ManeuverData,  # control loop
     "controllers": ControllerUpdate,  # learner service
 }

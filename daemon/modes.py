@@ -6,7 +6,9 @@ position is which is configured); a ground station may ask for HOLD or AUTO, and
 wins as soon as it moves, and always in MANUAL (a ground station's mode request is refused
 while it is there). Thrust needs arming: the stick gesture
 "throttle centred, azimuth stick full right for arm_hold_s" in HOLD arms, full left disarms
-(or the ground's Arm command, refused outside HOLD or with a failsafe in force).
+(or the ground's Arm command, refused outside HOLD or with a failsafe in force). AUTO is
+refused, from the switch (which then latches) or the ground alike, while the planner is
+not ready (``planner_refusal``: its worker still loading its compiled kernels).
 
 A failsafe (RC lost; positioning stale, compass stale or estimate too uncertain in AUTO;
 planner failure; learner refusal) with action ``hold`` takes the vehicle to HOLD and
@@ -68,6 +70,8 @@ class ModeManager:
     _events: list[tuple[Severity, str]] = field(default_factory=list)
     _reported: set[str] = field(default_factory=set)
     _rc_seen: bool = False
+    planner_refusal: str | None = None
+    """Why the planner cannot take a plan request now ("planner warming up"), or None."""
 
     # --- inputs outside the period (from the planner, the learner, the ground) ----------
 
@@ -100,6 +104,8 @@ class ModeManager:
             return "the RC switch is in MANUAL, which overrides ground commands"
         if mode is Mode.AUTO and self.failsafe is not None:
             return f"failsafe {self.failsafe} in force: move the RC switch out of AUTO first"
+        if mode is Mode.AUTO and self.mode is not Mode.AUTO and self.planner_refusal:
+            return self.planner_refusal
         return None
 
     def command_mode(self, mode: Mode, source: str) -> str | None:
@@ -145,6 +151,10 @@ class ModeManager:
         if wanted is Mode.AUTO and not self.armed:
             self._events.append((Severity.WARNING, "AUTO refused: not armed"))
             self._latch("not armed")
+            wanted = Mode.HOLD
+        if wanted is Mode.AUTO and self.mode is not Mode.AUTO and self.planner_refusal:
+            self._events.append((Severity.WARNING, f"AUTO refused: {self.planner_refusal}"))
+            self._latch(self.planner_refusal)
             wanted = Mode.HOLD
         self.mode = wanted
         if self.mode is Mode.AUTO:

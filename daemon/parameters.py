@@ -69,6 +69,10 @@ def _specs() -> tuple[ParameterSpec, ...]:
         ParameterSpec("FS_POS_TMO", 5.0, 1.0, 60.0, "positioning stale failsafe timeout (s)"),
         ParameterSpec("FS_CMP_TMO", 1.0, 0.2, 10.0, "compass stale failsafe timeout (s)"),
         ParameterSpec("FS_PLAN_TMO", 60.0, 1.0, 600.0, "planner failsafe timeout (s)"),
+        ParameterSpec("PLAN_STALE_M", 0.0, 0.0, 10.0, "re-plan if the vessel moved this far "
+                      "from the plan's start (m; 0: 3 sd of the estimate, at least 0.1)"),
+        ParameterSpec("PLAN_STALE_DEG", 0.0, 0.0, 180.0, "re-plan if the vessel turned this "
+                      "far from the plan's start (deg; 0: 3 sd of the estimate, at least 10)"),
     ]
     for group, values in (("QP", weights.q_position), ("QV", weights.q_velocity),
                           ("R", weights.r)):

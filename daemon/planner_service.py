@@ -7,7 +7,9 @@ A plan is published twice: as a PlanMessage (plan string and JSON, predicted mea
 cross-track sd, Phit, cost) for telemetry and the log, then as PlanReady with its
 controllers for the control loop. A planner error or a worker that dies is a PlanFailure.
 The planner is ``algorithms.planner`` (Algorithm 8); a new worker loads its compiled
-kernels (``planner.warm_up``) before it takes a job.
+kernels (``planner.warm_up``, 20 s or more on a machine whose numba cache is empty) before
+it takes a job, and says when it has. Until the first worker has, ``planner_readiness``
+says not ready and AUTO is refused ("planner warming up", ``daemon.modes``).
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from algorithms.model import ModelError, VesselModel
 from algorithms.plan_io import format_plan, plan_to_json
 from algorithms.scenario import Scenario
 from daemon.bus import Bus
-from daemon.handoff import PlanReady
+from daemon.handoff import PlannerReadiness, PlanReady
 from daemon.messages import (
     Event,
     Mission,
@@ -111,7 +113,7 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
 def _serve(conn: Connection) -> None:
     """The worker's loop: a job in, an outcome out, until the daemon closes the pipe."""
     with contextlib.suppress(EOFError, KeyboardInterrupt):
-        planner.warm_up()
+        conn.send(planner.warm_up())  # the seconds it took: the worker is ready
         while True:
             conn.send(compute_plan(conn.recv()))
 
@@ -126,9 +128,18 @@ class PlanWorker:
                                    daemon=True)
         self.process.start()
         child.close()
+        self._warm_up: asyncio.Future[float] | None = None
+
+    async def warmed_up(self) -> float:
+        """Wait until the worker has loaded its compiled kernels; the seconds that took
+        (EOFError if the worker dies first)."""
+        if self._warm_up is None:
+            self._warm_up = asyncio.ensure_future(asyncio.to_thread(self.conn.recv))
+        return await asyncio.shield(self._warm_up)
 
     async def solve(self, job: PlanJob) -> PlanOutcome:
         """Send a job and wait (in a thread) for its outcome; EOFError if the worker dies."""
+        await self.warmed_up()
         self.conn.send(job)
         return await asyncio.to_thread(self.conn.recv)
 
@@ -169,11 +180,27 @@ class PlannerService:
         self.bus, self.base, self.vessel, self.timeout_s = bus, base, vessel, timeout_s
         self.params = params
         self.worker: PlanWorker | None = None
+        self._readiness(PlannerReadiness(False))  # before any task runs: AUTO waits
+
+    def _readiness(self, readiness: PlannerReadiness) -> None:
+        self.bus["planner_readiness"].publish(readiness)
+
+    async def _announce_ready(self, worker: PlanWorker) -> None:
+        try:
+            seconds = await worker.warmed_up()
+        except (EOFError, OSError):
+            self._readiness(PlannerReadiness(False, "planner worker died while loading"))
+            self._event(Severity.CRITICAL, "planner worker died while loading its kernels")
+            return
+        self._readiness(PlannerReadiness(True, "", seconds))
+        self._event(Severity.INFO, f"planner ready (compiled kernels loaded in {seconds:.1f} s)")
 
     async def run(self) -> None:
         """Serve requests until cancelled; the worker is killed on the way out."""
         requests = self.bus["plan_request"].subscribe(8)
+        self._readiness(PlannerReadiness(False))
         self.worker = PlanWorker()
+        announcing = asyncio.create_task(self._announce_ready(self.worker))
         current: asyncio.Task | None = None
         try:
             while True:
@@ -186,6 +213,7 @@ class PlannerService:
                                 "supersedes the one being computed")
                 current = asyncio.create_task(self._solve(request))
         finally:
+            announcing.cancel()
             if current is not None:
                 current.cancel()
                 with contextlib.suppress(asyncio.CancelledError):

@@ -10,7 +10,8 @@ a ground station's value, once set, wins. When each takes effect:
   and its controllers (and the learner's redesign of them); they cannot change while a
   mission runs, so a plan and its controllers always come from one set of values.
 * ``LIVE``: FS_CMP_TMO and FS_POS_TMO are read by the failsafes every control period,
-  FS_PLAN_TMO by the planner service for every request.
+  FS_PLAN_TMO by the planner service for every request, PLAN_STALE_M and PLAN_STALE_DEG
+  by the control loop as each plan arrives (``daemon.control_loop``, the stale start).
 * ``AT_START``: FS_RC_TMO is the RC receiver's timeout (the driver reads it when it starts)
   and LRN_SD_* shape only the a priori model (the learned model carries its own
   covariance); they are shown, but changed in the config, not from the ground.
@@ -31,7 +32,7 @@ from daemon.parameters import ParameterStore
 LQR = tuple(f"LQR_{group}{k}" for group, n in (("QP", 6), ("QV", 3), ("R", 2))
             for k in range(1, n + 1))
 PLANNING = frozenset({"NOM_U", "NOM_R_DEG", "TRIM_DUR", "PLAN_CW", *LQR})
-LIVE = frozenset({"FS_CMP_TMO", "FS_POS_TMO", "FS_PLAN_TMO"})
+LIVE = frozenset({"FS_CMP_TMO", "FS_POS_TMO", "FS_PLAN_TMO", "PLAN_STALE_M", "PLAN_STALE_DEG"})
 AT_START = frozenset({"FS_RC_TMO", *(f"LRN_SD_{name.upper()}" for name in PARAM_NAMES)})
 
 

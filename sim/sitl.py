@@ -10,9 +10,10 @@ MAVLink and zenoh links on loopback ports of their own (:class:`SitlTelemetry`).
 :class:`ScaledClock` is the daemon's clock at that speed; the twins' rates are scaled to
 match, so every rate is its real one in simulated time.
 
-:func:`fly` arms through the RC stick gesture, switches to AUTO with the RC switch, waits
-for the plan and the mission's end, collects what the daemon published, and between
-missions puts the vessel back at the start (the crew carrying the boat back).
+:func:`fly` arms through the RC stick gesture once the planner is ready, switches to AUTO
+with the RC switch, waits for the plan and the mission's end, collects what the daemon
+published, and between missions puts the vessel back at the start (the crew carrying the
+boat back).
 """
 
 from __future__ import annotations
@@ -52,6 +53,8 @@ COMPASS_HZ = 8.0
 POSITIONING_HZ = 1.75
 MISSION_TIMEOUT_S = 400.0
 """Simulated time a mission may take, planning included, before the harness gives up."""
+WARM_UP_TIMEOUT_S = 300.0
+"""Wall-clock time the planner worker may take to load (or compile) its kernels."""
 HEADING_NOISE_DEG = 0.5
 SITL_ORIGIN = Origin(63.43, 10.39)
 """Latitude and longitude of the SITL tank's origin (for GLOBAL_POSITION_INT)."""
@@ -317,7 +320,15 @@ async def wait_for(condition, clock: ScaledClock, timeout_s: float, what: str) -
 
 
 async def arm(world: SitlWorld, bus: Bus) -> None:
-    """The RC stick gesture: switch at HOLD, throttle centred, azimuth full right."""
+    """Once the planner is ready (AUTO is refused until then), the RC stick gesture: switch
+    at HOLD, throttle centred, azimuth full right."""
+
+    def planner_ready() -> bool:
+        readiness = bus["planner_readiness"].latest
+        return readiness is not None and readiness.value.ready
+
+    await wait_for(planner_ready, world.clock, WARM_UP_TIMEOUT_S * world.clock.speed,
+                   "the planner to load its compiled kernels")
     world.rc.set(switch=SwitchPosition.LOW, throttle=0.0, azimuth=1.0)
     await wait_for(lambda: bus["mode"].latest is not None and bus["mode"].latest.value.armed,
                    world.clock, 10.0, "arming")

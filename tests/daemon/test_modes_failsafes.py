@@ -60,8 +60,9 @@ async def _auto_and_executing(world, bus):
     finally:
         plans.close()
         failures.close()
-    # the thruster runs: the PWM pulses command thrust
-    await wait_for(lambda: abs(world.pwm.inputs().throttle) > 0.05, world.clock, 10.0, "thrust")
+    # the thruster runs: the PWM pulses command thrust (after a re-plan if the estimate
+    # moved from the plan's start while it was computed, as after a sensor came back)
+    await wait_for(lambda: abs(world.pwm.inputs().throttle) > 0.05, world.clock, 40.0, "thrust")
 
 
 async def _back_to_hold(world, bus):
