@@ -36,6 +36,8 @@ class MonteCarloResult:
     unfinished: int
     wall_time_s: float
     first_contact: np.ndarray | None = None
+    durations: np.ndarray | None = None
+    """Each run's flown time from the start to its plan's end (s; NaN if unfinished)."""
 
     def collision_rate(self) -> float:
         """Fraction of runs whose hull touched an obstacle (needs a ``contact`` hook)."""
@@ -136,6 +138,7 @@ def run_plan(
             next_j[due] += 1
 
     first_contact = None if contact is None else np.full(runs, np.inf)
+    durations = np.full(runs, np.nan)
     record()
     while not ex.done.all() and step * dt < t_max:
         active = ~ex.done
@@ -154,6 +157,7 @@ def run_plan(
         plant.step(state, force)
         step += 1
         ex.advance(dt, state.eta)
+        durations[ex.done & np.isnan(durations)] = step * dt
         record()
         if step % 5 == 0:
             track.append(np.where(ex.done[:keep, None], np.nan, state.eta[:keep]))
@@ -167,4 +171,5 @@ def run_plan(
         unfinished=int((~ex.done).sum()),
         wall_time_s=time.perf_counter() - start,
         first_contact=first_contact,
+        durations=durations,
     )

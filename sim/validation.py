@@ -34,6 +34,7 @@ def compare(
     *,
     floor: float,
     max_missing: float = 0.01,
+    keep: np.ndarray | None = None,
 ) -> Agreement:
     """Worst |sd_pred / sd_mc - 1| and worst |mean_pred - mean_mc| / sd_mc of a component.
 
@@ -41,7 +42,7 @@ def compare(
     spreads, such as right after a termination criterion zeroes a component, have no
     meaningful ratio) and where at most ``max_missing`` of the runs are missing: near a
     maneuver's end the runs that have already switched are not in the sample, and the
-    rest are a biased subset.
+    rest are a biased subset. ``keep`` (bool per sample) restricts them further.
     """
     i = COMPONENTS[component]
     sd_mc = mc.std()[:, i]
@@ -49,6 +50,8 @@ def compare(
     sd_p = pred.std(i)
     missing = np.mean(np.isnan(mc.e0[:, :, i]), axis=0)
     use = (sd_mc > floor) & (missing <= max_missing)
+    if keep is not None:
+        use &= keep
     if not use.any():
         return Agreement(component, 0, int(np.sum(missing > max_missing)), 0.0, 0.0,
                          float("nan"), float("nan"))

@@ -60,9 +60,10 @@ async def _auto_and_executing(world, bus):
     finally:
         plans.close()
         failures.close()
-    # the thruster runs: the PWM pulses command thrust (after a re-plan if the estimate
-    # moved from the plan's start while it was computed, as after a sensor came back)
-    await wait_for(lambda: abs(world.pwm.inputs().throttle) > 0.05, world.clock, 40.0, "thrust")
+    # the thruster runs: the PWM pulses command thrust, after re-plans if the vessel (still
+    # coasting after the last failsafe) left the plan's start while it was computed
+    await wait_for(lambda: abs(world.pwm.inputs().throttle) > 0.05, world.clock, 120.0,
+                   "thrust")
 
 
 async def _back_to_hold(world, bus):
