@@ -1,12 +1,21 @@
-"""`usv predict`: the predicted mean path and error envelope of a plan (Algorithm 5)."""
+"""`usv predict`: the predicted mean path and error envelope of a plan (Algorithm 5), and
+how much of it the scenario's actuator cannot give (``algorithms.saturation``)."""
 
 from __future__ import annotations
 
 import argparse
 
-from algorithms.error_stats import ALONG, CROSS, HEADING, ErrorPrediction, predict
+from algorithms.error_stats import (
+    ALONG,
+    CROSS,
+    HEADING,
+    ErrorPrediction,
+    plan_controllers,
+    predict,
+)
 from algorithms.maneuvers import Plan
 from algorithms.plan_io import format_plan, plan_to_json
+from algorithms.saturation import predicted_saturation
 from daemon.commands._shared import add_scenario_and_plan, load_scenario_and_plan, write_json
 
 
@@ -45,8 +54,11 @@ def summary(plan: Plan, pred: ErrorPrediction) -> str:
 def run(args: argparse.Namespace) -> int:
     """Predict, print a summary, write the PNG and JSON asked for."""
     scenario, plan = load_scenario_and_plan(args)
-    pred = predict(plan, scenario.vessel, dt=args.dt)
+    controllers = plan_controllers(scenario.vessel, plan)
+    pred = predict(plan, scenario.vessel, dt=args.dt, controllers=controllers)
     print(summary(plan, pred))
+    print(predicted_saturation(pred, controllers,
+                               scenario.vessel.limits.thrust_max).describe())
     if args.json:
         write_json(args.json, {"scenario": scenario.name, "plan": plan_to_json(plan),
                                "prediction": prediction_json(pred)})

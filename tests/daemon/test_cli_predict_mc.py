@@ -26,7 +26,9 @@ def test_predict_writes_png_and_a_json_plan_that_predict_accepts(tmp_path, capsy
     plan_file.write_text(json.dumps(data["plan"]))
     capsys.readouterr()
     assert main(["predict", ECCBAW, "--plan", str(plan_file)]) == 0
-    assert "5 maneuvers, 45.7 s" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "5 maneuvers, 45.7 s" in text
+    assert "exceed the thrust limit 1 " in text  # the scenario's actuator: the vessel's own
 
 
 def test_mc_reports_agreement_and_actuator_use(tmp_path, capsys):
