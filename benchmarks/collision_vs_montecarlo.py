@@ -5,9 +5,10 @@
 2. Algorithm 7 on every planning scenario's robust and time-only plans against the
    nonlinear plant, hull contact tested every control period: Phit as the planner predicts
    it, the measured rate with its 95% Clopper-Pearson interval, and the ratio; then robust
-   against time-only.
+   against time-only. On the scenarios' actuator, the vessel's real one; ``--ideal`` on the
+   thesis's ideal actuator (``Scenario.ideal_actuator``).
 
-    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/collision_vs_montecarlo.py [RUNS]
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/collision_vs_montecarlo.py [RUNS] [--ideal]
 """
 
 from __future__ import annotations
@@ -59,11 +60,13 @@ def _verdict(pred: float, rate: float) -> str:
     return "within 1.5x" if 1 / 1.5 <= pred / rate <= 1.5 else "OUTSIDE 1.5x"
 
 
-def part2(runs: int) -> None:
-    print(f"\nAlgorithm 7 vs {runs}-run Monte Carlo of the nonlinear plant (hull contact)")
+def part2(runs: int, ideal: bool = False) -> None:
+    print(f"\nAlgorithm 7 vs {runs}-run Monte Carlo of the nonlinear plant (hull contact, "
+          f"{'ideal' if ideal else 'real'} actuator)")
     table = []
     for name in SCENARIOS:
         sc = load_scenario(f"scenarios/{name}.toml")
+        sc = sc.ideal_actuator() if ideal else sc
         problem = PlanningProblem.from_scenario(sc)
         obstacles = ObstacleMap(sc.obstacles)
         rates = {}
@@ -94,6 +97,7 @@ def part2(runs: int) -> None:
 
 
 if __name__ == "__main__":
-    n = int(sys.argv[1]) if len(sys.argv) > 1 else 2000
+    args = [a for a in sys.argv[1:] if a != "--ideal"]
+    n = int(args[0]) if args else 2000
     part1(10 * n)
-    part2(n)
+    part2(n, ideal="--ideal" in sys.argv[1:])
