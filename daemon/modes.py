@@ -104,7 +104,8 @@ class ModeManager:
             return "the RC switch is in MANUAL, which overrides ground commands"
         if mode is Mode.AUTO and self.failsafe is not None:
             return f"failsafe {self.failsafe} in force: move the RC switch out of AUTO first"
-        if mode is Mode.AUTO and self.mode is not Mode.AUTO and self.planner_refusal:
+        if (mode is Mode.AUTO and self.mode is not Mode.AUTO and self.armed
+                and self.planner_refusal):  # disarmed, "not armed" is the first reason
             return self.planner_refusal
         return None
 

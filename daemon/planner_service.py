@@ -33,6 +33,7 @@ from algorithms.maneuvers import Plan
 from algorithms.model import ModelError, VesselModel
 from algorithms.plan_io import format_plan, plan_to_json
 from algorithms.scenario import Scenario
+from daemon import sdnotify
 from daemon.bus import Bus
 from daemon.handoff import PlannerReadiness, PlanReady
 from daemon.messages import (
@@ -193,6 +194,7 @@ class PlannerService:
             self._event(Severity.CRITICAL, "planner worker died while loading its kernels")
             return
         self._readiness(PlannerReadiness(True, "", seconds))
+        sdnotify.notify("STATUS=planner ready")
         self._event(Severity.INFO, f"planner ready (compiled kernels loaded in {seconds:.1f} s)")
 
     async def run(self) -> None:

@@ -63,6 +63,8 @@ async def _world(tmp: Path):
 async def _arm_and_drive(world, proc, notify) -> None:
     clock = world.clock
     await wait_for(lambda: "READY=1" in notify.poll(), clock, 20.0, "READY=1")
+    await wait_for(lambda: "STATUS=planner ready" in notify.poll(), clock, 120.0,
+                   "the planner ready (AUTO is refused until then)")
     world.rc.set(switch=SwitchPosition.LOW, throttle=0.0, azimuth=1.0)
     await clock.sleep(2.5)
     world.rc.set(azimuth=0.0)
