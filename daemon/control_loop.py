@@ -22,10 +22,9 @@ them), and then:
   starts from where the vessel is not), a new PlanRequest (at most
   MAX_STALE_REPLANS in a row, then the planner failsafe); else the plan executor
   (maneuver, reference, termination criteria of 3.6.6), the shared control law (3.40)
-  and the allocation of (tau_x, tau_y)
-  to signed thrust and an azimuth nearest the current one, saturated and slewed at the
-  servo's rate. Poses, the applied thrust and times are collected per maneuver and handed
-  to the learner when the maneuver ends;
+  and the allocation of (tau_x, tau_y) to signed thrust and an azimuth nearest the
+  current one, saturated and slewed at the servo's rate. Poses, the applied thrust and
+  times are collected per maneuver and handed to the learner when the maneuver ends;
   redesigned controllers replace those of the remaining maneuvers. The end of the plan is
   the end of the mission: MissionResult, then HOLD.
 
