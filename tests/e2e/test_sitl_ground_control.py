@@ -83,6 +83,8 @@ async def test_ground_stations_command_the_real_daemon_and_its_rules_hold(tmp_pa
                 await gcs.recv("HEARTBEAT", timeout=10.0)
                 await wait_for(lambda: bus["state"].latest is not None, clock, 30.0,
                                "a state estimate")
+                await wait_for(lambda: bus["planner_readiness"].latest.value.ready, clock,
+                               120.0 * clock.speed, "the planner (AUTO is refused until then)")
 
                 def mode_is(mode: Mode) -> bool:
                     return bus["mode"].latest is not None and bus["mode"].latest.value.mode \
