@@ -7,7 +7,9 @@ A plan is published twice: as a PlanMessage (plan string and JSON, predicted mea
 cross-track sd, Phit, cost) for telemetry and the log, then as PlanReady with its
 controllers for the control loop. A planner error or a worker that dies is a PlanFailure.
 The planner is ``algorithms.planner`` (Algorithm 8); a new worker loads its compiled
-kernels (``planner.warm_up``) before it takes a job.
+kernels (``planner.warm_up``, 20 s or more on a machine whose numba cache is empty) before
+it takes a job, and says when it has. Until the first worker has, ``planner_readiness``
+says not ready and AUTO is refused ("planner warming up", ``daemon.modes``).
 """
 
 from __future__ import annotations
@@ -32,8 +34,9 @@ from algorithms.maneuvers import Plan
 from algorithms.model import ModelError, VesselModel
 from algorithms.plan_io import format_plan, format_probability, plan_to_json
 from algorithms.scenario import Scenario
+from daemon import sdnotify
 from daemon.bus import Bus
-from daemon.handoff import PlanReady
+from daemon.handoff import PlannerReadiness, PlanReady
 from daemon.messages import (
     Event,
     Mission,
@@ -58,6 +61,9 @@ class PlanJob:
     scenario: Scenario
     start: np.ndarray
     cw: float = 1.0
+    success_tolerance: float | None = None
+    """The mission's goal tolerance, which P_goal is computed for (the scenario's is the
+    share of it the nominal end may use)."""
 
 
 @dataclass(frozen=True)
@@ -68,6 +74,7 @@ class PlanOutcome:
     plan: Plan | None = None
     controllers: tuple = ()
     p_hit: float = 0.0
+    p_goal: float = 1.0
     cost: float = 0.0
     iterations: int = 0
     planner: str = ""
@@ -86,7 +93,8 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
     """Solve one job (runs in the worker process)."""
     try:
         problem = planner.PlanningProblem.from_scenario(job.scenario, start=job.start,
-                                                        start_letter="e", cw=job.cw)
+                                                        start_letter="e", cw=job.cw,
+                                                        success_tolerance=job.success_tolerance)
         result = planner.plan(problem)
         plan, pred = result.plan, result.prediction
         controllers = plan_controllers(job.scenario.vessel, plan)
@@ -94,7 +102,8 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
         return PlanOutcome(job.request_id, error=f"{type(exc).__name__}: {exc}")
     step = max(1, len(pred.t) // PATH_POINTS)
     return PlanOutcome(
-        job.request_id, plan, controllers, float(result.p_hit), float(result.cost),
+        job.request_id, plan, controllers, float(result.p_hit), float(result.p_goal),
+        float(result.cost),
         int(result.iterations), "algorithms.planner",
         tuple((float(x), float(y)) for x, y in pred.mean_pose[::step, :2]),
         tuple(float(s) for s in pred.std(CROSS)[::step]),
@@ -105,7 +114,7 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
 def _serve(conn: Connection) -> None:
     """The worker's loop: a job in, an outcome out, until the daemon closes the pipe."""
     with contextlib.suppress(EOFError, KeyboardInterrupt):
-        planner.warm_up()
+        conn.send(planner.warm_up())  # the seconds it took: the worker is ready
         while True:
             conn.send(compute_plan(conn.recv()))
 
@@ -131,9 +140,18 @@ class PlanWorker:
                                    daemon=True)
         self.process.start()
         child.close()
+        self._warm_up: asyncio.Future[float] | None = None
+
+    async def warmed_up(self) -> float:
+        """Wait until the worker has loaded its compiled kernels; the seconds that took
+        (EOFError if the worker dies first)."""
+        if self._warm_up is None:
+            self._warm_up = asyncio.ensure_future(asyncio.to_thread(self.conn.recv))
+        return await asyncio.shield(self._warm_up)
 
     async def solve(self, job: PlanJob) -> PlanOutcome:
         """Send a job and wait (in a thread) for its outcome; EOFError if the worker dies."""
+        await self.warmed_up()
         self.conn.send(job)
         return await asyncio.to_thread(self.conn.recv)
 
@@ -174,11 +192,28 @@ class PlannerService:
         self.bus, self.base, self.vessel, self.timeout_s = bus, base, vessel, timeout_s
         self.params = params
         self.worker: PlanWorker | None = None
+        self._readiness(PlannerReadiness(False))  # before any task runs: AUTO waits
+
+    def _readiness(self, readiness: PlannerReadiness) -> None:
+        self.bus["planner_readiness"].publish(readiness)
+
+    async def _announce_ready(self, worker: PlanWorker) -> None:
+        try:
+            seconds = await worker.warmed_up()
+        except (EOFError, OSError):
+            self._readiness(PlannerReadiness(False, "planner worker died while loading"))
+            self._event(Severity.CRITICAL, "planner worker died while loading its kernels")
+            return
+        self._readiness(PlannerReadiness(True, "", seconds))
+        sdnotify.notify("STATUS=planner ready")
+        self._event(Severity.INFO, f"planner ready (compiled kernels loaded in {seconds:.1f} s)")
 
     async def run(self) -> None:
         """Serve requests until cancelled; the worker is killed on the way out."""
         requests = self.bus["plan_request"].subscribe(8)
+        self._readiness(PlannerReadiness(False))
         self.worker = PlanWorker()
+        announcing = asyncio.create_task(self._announce_ready(self.worker))
         current: asyncio.Task | None = None
         try:
             while True:
@@ -191,6 +226,7 @@ class PlannerService:
                                 "supersedes the one being computed")
                 current = asyncio.create_task(self._solve(request))
         finally:
+            announcing.cancel()
             if current is not None:
                 current.cancel()
                 with contextlib.suppress(asyncio.CancelledError):
@@ -221,7 +257,8 @@ class PlannerService:
             model = model.with_beta(np.array(model_msg.value.beta))
         assert base is not None
         scenario = mission_scenario(base, mission.value, model)
-        return PlanJob(request.request_id, scenario, np.array(request.start, dtype=float), cw)
+        return PlanJob(request.request_id, scenario, np.array(request.start, dtype=float), cw,
+                       mission.value.goal_tolerance)
 
     async def _solve(self, request: PlanRequest) -> None:
         job = self._job(request)
@@ -267,7 +304,8 @@ class PlannerService:
             outcome.cross_track_std, outcome.request_id, outcome.planner)
         self.bus["plan"].publish(message)
         self._event(Severity.INFO, f"plan {message.plan} ({plan.duration:.1f} s, Phit "
-                    f"{format_probability(outcome.p_hit)}, cost {outcome.cost:.1f}) by "
+                    f"{format_probability(outcome.p_hit)}, P_goal "
+                    f"{format_probability(outcome.p_goal)}, cost {outcome.cost:.1f}) by "
                     f"{outcome.planner} in {wall_time_s:.2f} s")
         if outcome.saturation:
             self._event(Severity.WARNING, f"plan {message.plan}: {outcome.saturation}")

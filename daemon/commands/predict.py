@@ -1,4 +1,5 @@
-"""`usv predict`: the predicted mean path and error envelope of a plan (Algorithm 5), and with
+"""`usv predict`: the predicted mean path and error envelope of a plan (Algorithm 5), how
+much of it the scenario's actuator cannot give (``algorithms.saturation``), and with
 ``--learn`` the predicted convergence of the free parameters (Algorithm 9, thesis 4.4)."""
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from algorithms.error_stats import (
 )
 from algorithms.maneuvers import Plan
 from algorithms.plan_io import format_plan, plan_to_json
+from algorithms.saturation import predicted_saturation
 from algorithms.scenario import Scenario
 from daemon.commands._shared import (
     add_scenario_and_plan,
@@ -131,8 +133,11 @@ def run(args: argparse.Namespace) -> int:
         parse_learn(args.learn)
         check_learning_rate(args.rate)
     scenario, plan = load_scenario_and_plan(args)
-    pred = predict(plan, scenario.vessel, dt=args.dt)
+    controllers = plan_controllers(scenario.vessel, plan)
+    pred = predict(plan, scenario.vessel, dt=args.dt, controllers=controllers)
     print(summary(plan, pred))
+    print(predicted_saturation(pred, controllers,
+                               scenario.vessel.limits.thrust_max).describe())
     conv = None
     if args.learn is not None:
         conv = plan_convergence(scenario, plan, args.learn, args.rate, args.dt)

@@ -204,10 +204,13 @@ def main(args: argparse.Namespace) -> int:
         raise UserError(f"--rate must be a whole number of Hz in {lo:g}..{hi:g} (a multiple "
                         f"of the learner's 1 Hz), got {args.rate:g}")
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    scenario = load_scenario(args.scenario)
+    if scenario.actuator != "limited":
+        raise UserError(f"{args.scenario}: actuator \"{scenario.actuator}\" cannot be flown in "
+                        "SITL, whose thruster has the vessel's limits: remove the key")
     out = args.out
     if args.fresh:
         (out / "state" / "learned_model.json").unlink(missing_ok=True)
-    scenario = load_scenario(args.scenario)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
