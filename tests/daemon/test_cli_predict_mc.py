@@ -28,7 +28,7 @@ def test_predict_writes_png_and_a_json_plan_that_predict_accepts(tmp_path, capsy
     assert main(["predict", ECCBAW, "--plan", str(plan_file)]) == 0
     text = capsys.readouterr().out
     assert "5 maneuvers, 45.7 s" in text
-    assert "exceed the thrust limit of 1 model unit of tau" in text  # the scenario's actuator: the vessel's own
+    assert "exceed the thrust limit of 1 model unit of tau" in text  # the real actuator
 
 
 def test_mc_reports_agreement_and_actuator_use(tmp_path, capsys):
