@@ -2,7 +2,8 @@
 
 Files are read as a record stream (what ``NonSeekingReader`` does), so a file whose
 writer was killed reads up to its last complete chunk; ``FlightLog.complete`` says whether
-the footer was there. Messages stay the JSON dicts of ``daemon.schemas``.
+the footer was there. Messages stay the JSON dicts of ``daemon.schemas`` (the channels in
+Foxglove's standard schemas are for Foxglove and are skipped).
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ def read_log(path: Path) -> FlightLog:
         with open(path, "rb") as f:
             try:
                 for record in StreamReader(f).records:
-                    if isinstance(record, Channel):
+                    if isinstance(record, Channel) and record.message_encoding == "json":
                         channels[record.id] = record.topic
                     elif isinstance(record, Message) and record.channel_id in channels:
                         data = json.loads(record.data)

@@ -12,14 +12,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from daemon.flight_log import FlightLog
-
-
-def _envelope(path: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Left and right edges of ``path`` +- sigma across the path's direction."""
-    direction = np.gradient(path, axis=0)
-    norm = np.linalg.norm(direction, axis=1, keepdims=True)
-    normal = np.stack([-direction[:, 1], direction[:, 0]], axis=1) / np.where(norm > 0, norm, 1)
-    return path + sigma[:, None] * normal, path - sigma[:, None] * normal
+from daemon.plan_envelope import envelope_edges
 
 
 def plot_log(log: FlightLog, out: Path) -> None:
@@ -44,7 +37,7 @@ def plot_log(log: FlightLog, out: Path) -> None:
                 label=f"planned {plan['plan']} (Phit {plan['p_hit']:.3f})" if latest else None)
         sigma = np.array(plan.get("cross_track_std", ()))
         if len(sigma) == len(path):
-            left, right = _envelope(path, sigma)
+            left, right = envelope_edges(path, sigma)
             ax.fill(np.r_[left[:, 0], right[::-1, 0]], np.r_[left[:, 1], right[::-1, 1]],
                     color="tab:blue", alpha=0.15 if latest else 0.05, zorder=2,
                     label="predicted 1-sigma envelope" if latest else None)

@@ -4,10 +4,13 @@ One file per mission (from the mode becoming AUTO while armed until it leaves AU
 disarms) and one for each stretch between missions, named
 ``<vehicle>-<UTC start>-<n>-<mission|idle>.mcap`` under the log directory. Channels are
 the bus topic names; schemas are ``daemon.schemas``' JSON schemas (encoding
-``jsonschema``, messages ``json``). ``log_time`` is wall-clock ns derived from the bus
-clock, ``publish_time`` the bus time itself. Each file starts with the latest value of
-every topic (logged at the file's start, published when it was) so it stands alone, and
-carries ``usv`` metadata (vehicle, kind, index) and, when closed, ``usv.end`` (why).
+``jsonschema``, messages ``json``). Beside them, ``daemon.foxglove_view``'s channels carry
+the pose, fix, chart, plan and events in Foxglove's standard schemas (``foxglove.*``,
+protobuf), so Foxglove's Map and 3D panels show the mission as it is. ``log_time`` is
+wall-clock ns derived from the bus clock, ``publish_time`` the bus time itself. Each file
+starts with the latest value of every topic (logged at the file's start, published when it
+was) so it stands alone, and carries ``usv`` metadata (vehicle, kind, index) and, when
+closed, ``usv.end`` (why).
 
 The open chunk is closed and handed to the OS every ``flush_period_s`` (0.5 s), so a kill
 -9 loses at most that; such a file has no footer and is read with
@@ -30,6 +33,8 @@ from typing import Any
 from mcap.writer import CompressionType, Writer
 
 from daemon.bus import Bus, Stamped
+from daemon.foxglove_view import FoxgloveView
+from daemon.mavlink_streams import Origin
 from daemon.messages import TOPICS, Mode, ModeState
 from daemon.schemas import encode, schema, schema_name
 
@@ -46,6 +51,8 @@ class RecorderConfig:
     vehicle_id: str = "usv1"
     flush_period_s: float = 0.5
     chunk_size: int = 256 * 1024
+    origin: Origin | None = None
+    """The world frame's latitude and longitude: with it, LocationFix and GeoJSON too."""
 
 
 class _Segment:
@@ -62,6 +69,7 @@ class _Segment:
         self.writer.add_metadata("usv", {"vehicle_id": vehicle_id, "kind": kind,
                                          "index": str(index)})
         self._channels: dict[str, int] = {}
+        self._schemas: dict[str, int] = {}
         self.messages = 0
 
     def write(self, name: str, stamped: Stamped[Any], log_time_ns: int) -> None:
@@ -73,6 +81,21 @@ class _Segment:
             channel = self._channels[name] = self.writer.register_channel(
                 name, "json", schema_id)
         self.writer.add_message(channel, log_time_ns, encode(stamped.value), stamped.t_ns)
+        self.messages += 1
+
+    def write_standard(self, topic: str, message: Any, log_time_ns: int,
+                       publish_time_ns: int) -> None:
+        """One foxglove-sdk message, protobuf-encoded under its own Foxglove schema."""
+        channel = self._channels.get(topic)
+        if channel is None:
+            schema_ = message.get_schema()
+            schema_id = self._schemas.get(schema_.name)
+            if schema_id is None:
+                schema_id = self._schemas[schema_.name] = self.writer.register_schema(
+                    schema_.name, schema_.encoding, schema_.data)
+            channel = self._channels[topic] = self.writer.register_channel(
+                topic, "protobuf", schema_id)
+        self.writer.add_message(channel, log_time_ns, message.encode(), publish_time_ns)
         self.messages += 1
 
     def flush(self) -> None:
@@ -95,6 +118,7 @@ class Recorder:
         self.files: list[Path] = []
         self._segment: _Segment | None = None
         self._index = 0
+        self._view = FoxgloveView(config.origin)
         self._wall0_ns = time.time_ns()
         self._mono0_ns = bus.clock.now_ns()
 
@@ -113,7 +137,7 @@ class Recorder:
         opened_ns = self._wall0_ns + (self.bus.clock.now_ns() - self._mono0_ns)
         for topic in self.bus:
             if topic.name in TOPICS and topic.latest is not None:
-                self._segment.write(topic.name, topic.latest, opened_ns)
+                self._write(topic.name, topic.latest, opened_ns)
         log.info("recording %s", path)
 
     def _close(self, reason: str) -> None:
@@ -123,6 +147,12 @@ class Recorder:
 
     def _log_time(self, stamped: Stamped[Any]) -> int:
         return self._wall0_ns + (stamped.t_ns - self._mono0_ns)
+
+    def _write(self, name: str, stamped: Stamped[Any], log_time_ns: int) -> None:
+        assert self._segment is not None
+        self._segment.write(name, stamped, log_time_ns)
+        for topic, message in self._view.messages(name, stamped.value, log_time_ns):
+            self._segment.write_standard(topic, message, log_time_ns, stamped.t_ns)
 
     def _record(self, name: str, stamped: Stamped[Any]) -> None:
         if name == "mode":
@@ -136,8 +166,7 @@ class Recorder:
                 self._close(why)
                 self._open("mission" if in_mission else "idle")
                 return  # the new file starts with the latest values, this one included
-        assert self._segment is not None
-        self._segment.write(name, stamped, self._log_time(stamped))
+        self._write(name, stamped, self._log_time(stamped))
 
     async def run(self) -> None:
         """Record until cancelled; the open file is finished on every exit path."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import os
 import signal
 import subprocess
@@ -12,29 +13,34 @@ import time
 from pathlib import Path
 
 import pytest
+from foxglove_log import read_checked
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader, make_reader
 from telemetry_boat import Boat
 
 from daemon.bus import Bus
 from daemon.cli import main as usv
-from daemon.messages import TOPICS, Mission
+from daemon.foxglove_view import STANDARD_TOPICS
+from daemon.mavlink_streams import Origin
+from daemon.messages import Event, Mission, Obstacle, Severity
 from daemon.recorder import Recorder, RecorderConfig
-from daemon.schemas import decode
 from daemon.vehicle_commands import Arm, CommandChannel, SetMission, StartMission
 
 BOAT = Path(__file__).with_name("telemetry_boat.py")
 
 
-async def _fly_one_mission(log_dir: Path) -> list[Path]:
+async def _fly_one_mission(log_dir: Path, origin: Origin | None = None) -> list[Path]:
     bus = Bus()
     commands = CommandChannel()
     boat = Boat(bus, commands, rate_hz=20.0)
-    recorder = Recorder(bus, RecorderConfig(log_dir, "usv9"))
+    recorder = Recorder(bus, RecorderConfig(log_dir, "usv9", origin=origin))
     tasks = [asyncio.create_task(boat.run()), asyncio.create_task(recorder.run())]
     await asyncio.sleep(0.5)
-    mission = Mission((1.0, 0.5), 0.2, source="test")
+    mission = Mission((1.0, 0.5), 0.2, (Obstacle(((0.5, -0.5), (0.8, -0.5), (0.8, -0.2))),),
+                      source="test")
     bus.topic("mission", Mission).publish(mission)
+    bus.topic("events", Event).publish(Event(bus.clock.now_ns(), Severity.WARNING, "test",
+                                             "a warning"))
     for command in (SetMission(mission), Arm(True), StartMission()):
         assert (await commands.submit(command)).accepted
     while boat.mode.mode.value == "AUTO":
@@ -47,28 +53,51 @@ async def _fly_one_mission(log_dir: Path) -> list[Path]:
 
 
 @pytest.mark.asyncio
-async def test_one_file_per_mission_with_json_schemas_foxglove_reads(tmp_path) -> None:
-    files = await _fly_one_mission(tmp_path)
+async def test_one_file_per_mission_with_json_and_foxglove_schemas(tmp_path) -> None:
+    origin = Origin(63.43, 10.39)
+    files = await _fly_one_mission(tmp_path, origin)
     assert [f.name.rsplit("-", 1)[1] for f in files] == ["idle.mcap", "mission.mcap",
                                                          "idle.mcap"]
     for path in files:
-        with open(path, "rb") as f:
-            reader = make_reader(f)
-            summary = reader.get_summary()
-            assert summary is not None
-            for schema in summary.schemas.values():
-                assert schema.encoding == "jsonschema"
-                assert json.loads(schema.data)["type"] == "object"
-            assert {c.message_encoding for c in summary.channels.values()} == {"json"}
-            for _, channel, message in reader.iter_messages():
-                decode(TOPICS[channel.topic], message.data)  # each payload matches its type
+        read_checked(path)  # each channel the project's JSON schema or Foxglove's own
     with open(files[1], "rb") as f:
         reader = make_reader(f)
-        topics = {c.topic for c in reader.get_summary().channels.values()}
+        summary = reader.get_summary()
+        topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
-    assert topics >= {"state", "mode", "actuator", "health", "events", "mission", "plan",
-                      "progress", "model"}
+    assert set(topics) >= {"state", "mode", "actuator", "health", "events", "mission", "plan",
+                           "progress", "model"}
+    assert {t: topics[t] for t in STANDARD_TOPICS} == STANDARD_TOPICS
     assert metadata["usv"]["kind"] == "mission" and metadata["usv.end"]["reason"] == "mode HOLD"
+
+    log = read_checked(files[1])
+    assert len(log["/usv/fix"]) == len(log["state"]) == len(log["/tf"]) == len(log["/usv/pose"])
+    for fix, state in zip(log["/usv/fix"], log["state"], strict=True):
+        X, Y, psi = state["pose"]
+        lat, lon = origin.to_global(X, -Y)  # world to NED: x = X, y = -Y
+        assert (fix.latitude, fix.longitude) == pytest.approx((lat, lon), abs=1e-9)
+        assert fix.heading == pytest.approx(-psi % (2 * math.pi), abs=1e-9)
+    tf, pose = log["/tf"][-1], log["/usv/pose"][-1].pose
+    X, Y, psi = log["state"][-1]["pose"]
+    assert (tf.parent_frame_id, tf.child_frame_id) == ("world", "usv")
+    assert (tf.translation.x, tf.translation.y, pose.position.x) == pytest.approx((X, Y, X))
+    assert 2 * math.atan2(tf.rotation.z, tf.rotation.w) == pytest.approx(psi)
+    chart = {e.id: e for e in log["/usv/chart"][-1].entities}
+    (outline,) = chart["obstacles"].lines
+    assert [(p.x, p.y) for p in outline.points] == [(0.5, -0.5), (0.8, -0.5), (0.8, -0.2)]
+    (circle,) = chart["goal"].cylinders
+    assert (circle.pose.position.x, circle.pose.position.y, circle.size.x) == (1.0, 0.5, 0.4)
+    plan = {e.id: e for e in log["/usv/plan"][-1].entities}
+    (path,) = plan["plan"].lines
+    assert [(p.x, p.y) for p in path.points][1] == (1.0, 0.5)
+    (band,) = plan["envelope"].triangles
+    assert len(band.points) == 6  # one quad between the path's two points
+    assert ("boat", "goal reached", 2) in {(m.name, m.message, m.level) for m in log["/usv/log"]}
+    idle = read_checked(files[0])["/usv/log"]  # levels: 2 INFO, 3 WARNING (foxglove.Log)
+    assert ("test", "a warning", 3) in {(m.name, m.message, m.level) for m in idle}
+    geo = json.loads(log["/usv/map"][-1].geojson)
+    kinds = sorted(f["geometry"]["type"] for f in geo["features"])
+    assert kinds == ["LineString", "Point", "Polygon"]
 
 
 @pytest.mark.asyncio
