@@ -76,16 +76,30 @@ def _fmt(value: float | None, digits: int = 3) -> str:
     return "-" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
 
 
+def mission_start_ns(log: FlightLog) -> int | None:
+    """Bus time the file's mission started: its first mode message in AUTO while armed (the
+    recorder opens a mission file on that message and logs it first)."""
+    starts = [m["t_ns"] for m in log.topics.get("mode", []) if m["mode"] == "AUTO" and m["armed"]]
+    return min(starts, default=None)
+
+
 def outcome(log: FlightLog) -> str:
-    """How the file's mission ended: the executor's result, else why the file closed."""
-    result = log.last("mission_result")
-    if result is not None:
+    """How the file's own mission ended: the executor's result published after the mission
+    started (a file starts with the latest value of every topic, the previous mission's
+    result too), else why the file closed, else that a killed writer left no outcome."""
+    start = mission_start_ns(log)
+    results = [r for r in log.topics.get("mission_result", [])
+               if start is None or r["t_ns"] >= start]
+    if results:
+        result = results[-1]
         verdict = "goal reached" if result["reached"] else "goal not reached"
         reason = f" ({result['reason']})" if result.get("reason") else ""
         return (f"{verdict}{reason}, {result['distance_to_goal']:.2f} m from the goal "
                 f"after {result['duration']:.1f} s")
     end = log.metadata.get("usv.end", {}).get("reason")
-    return end or "log cut short (no clean finish)"
+    if end is not None:
+        return end
+    return "ended without an outcome" + ("" if log.complete else " (log recovered)")
 
 
 def summary(log: FlightLog) -> str:

@@ -58,16 +58,18 @@ from daemon.plan_envelope import envelope_edges
 WORLD_FRAME = "world"
 BODY_FRAME = "usv"
 
-STANDARD_TOPICS: dict[str, str] = {
-    "/tf": "foxglove.FrameTransform",
-    "/usv/pose": "foxglove.PoseInFrame",
-    "/usv/fix": "foxglove.LocationFix",
-    "/usv/chart": "foxglove.SceneUpdate",
-    "/usv/plan": "foxglove.SceneUpdate",
-    "/usv/map": "foxglove.GeoJSON",
-    "/usv/log": "foxglove.Log",
+STANDARD_TOPICS: dict[str, type] = {
+    "/tf": FrameTransform,
+    "/usv/pose": PoseInFrame,
+    "/usv/fix": LocationFix,
+    "/usv/chart": SceneUpdate,
+    "/usv/plan": SceneUpdate,
+    "/usv/map": GeoJson,
+    "/usv/log": Log,
 }
-"""Every standard topic and its Foxglove schema name."""
+"""Every standard topic and its message type (``get_schema()`` gives the Foxglove schema)."""
+GEOGRAPHIC_TOPICS = ("/usv/fix", "/usv/map")
+"""The standard topics there are only with an origin."""
 
 SOURCE_TOPICS = ("state", "mission", "plan", "events")
 """The bus topics the view reads."""

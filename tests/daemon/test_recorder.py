@@ -18,11 +18,21 @@ from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader, make_reader
 from telemetry_boat import Boat
 
+from daemon.app import declare_topics
 from daemon.bus import Bus
 from daemon.cli import main as usv
 from daemon.foxglove_view import STANDARD_TOPICS
 from daemon.mavlink_streams import Origin
-from daemon.messages import Event, Mission, Obstacle, Severity
+from daemon.messages import (
+    Event,
+    Mission,
+    MissionResult,
+    Mode,
+    ModeState,
+    Obstacle,
+    Severity,
+    VehicleState,
+)
 from daemon.recorder import Recorder, RecorderConfig
 from daemon.vehicle_commands import Arm, CommandChannel, SetMission, StartMission
 
@@ -67,7 +77,8 @@ async def test_one_file_per_mission_with_json_and_foxglove_schemas(tmp_path) -> 
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
     assert set(topics) >= {"state", "mode", "actuator", "health", "events", "mission", "plan",
                            "progress", "model"}
-    assert {t: topics[t] for t in STANDARD_TOPICS} == STANDARD_TOPICS
+    assert {t: topics[t] for t in STANDARD_TOPICS} == {
+        t: cls.get_schema().name for t, cls in STANDARD_TOPICS.items()}
     assert metadata["usv"]["kind"] == "mission" and metadata["usv.end"]["reason"] == "mode HOLD"
 
     log = read_checked(files[1])
@@ -165,3 +176,46 @@ def test_sigterm_finishes_the_file(tmp_path) -> None:
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
     assert stats.message_count > 20
     assert metadata["usv.end"] == {"reason": "recorder stopped"}
+
+
+@pytest.mark.asyncio
+async def test_summary_gives_each_mission_its_own_outcome_after_a_kill(tmp_path, capsys) -> None:
+    """Two missions; the second file copied while open (what kill -9 leaves on disk) starts
+    with mission 1's result, the latest value of that topic, which is not its outcome."""
+    bus = Bus()
+    declare_topics(bus)
+    recorder = Recorder(bus, RecorderConfig(tmp_path / "logs", "usv9", flush_period_s=0.05))
+    task = asyncio.create_task(recorder.run())
+    await asyncio.sleep(0.05)
+
+    def mode(m: Mode, armed: bool = True) -> None:
+        bus["mode"].publish(ModeState(bus.clock.now_ns(), m, armed))
+
+    async def ticks(n: int) -> None:
+        for _ in range(n):
+            bus["state"].publish(VehicleState(bus.clock.now_ns(), (0.0, 0.0, 0.0), (0, 0, 0)))
+            await asyncio.sleep(0.01)
+
+    mode(Mode.AUTO)
+    await ticks(5)
+    bus["mission_result"].publish(MissionResult(bus.clock.now_ns(), 1, True, 0.12, 42.0,
+                                                reason="inside the goal tolerance"))
+    await ticks(5)
+    mode(Mode.HOLD)
+    await ticks(5)
+    mode(Mode.AUTO)  # mission 2, killed before it ends
+    await ticks(20)
+    await asyncio.sleep(0.2)  # flushed at least once since the last tick
+    first, second = (p for p in recorder.files if p.name.endswith("-mission.mcap"))
+    killed = tmp_path / "killed-mission.mcap"
+    killed.write_bytes(second.read_bytes())
+    task.cancel()
+    await asyncio.gather(task, return_exceptions=True)
+
+    assert usv(["log", "summary", str(first), str(killed), str(second)]) == 0
+    out = capsys.readouterr().out.split("\n  outcome: ")
+    assert out[1].startswith("goal reached (inside the goal tolerance), 0.12 m from the goal "
+                             "after 42.0 s")
+    assert "(recovered: no footer)" in out[1]  # the header line of the killed file
+    assert out[2].startswith("ended without an outcome (log recovered)\n")
+    assert out[3].startswith("recorder stopped")
