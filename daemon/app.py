@@ -14,7 +14,8 @@ Ground stations: the MAVLink and zenoh links (when enabled in the config) are su
 like every other task, so a link that crashes is reported and reopened (each closes its
 port or zenoh session on every exit path); their commands reach one CommandChannel that
 ``daemon.ground_commands`` answers through the control loop's mode manager, the planner
-and the parameter store (``daemon.tuning`` says where each parameter is used).
+and the parameter store (``daemon.tuning`` says where each parameter is used). The
+Foxglove live view (``[foxglove]``, ``daemon.foxglove_live``) is supervised the same way.
 
 Shutdown (SIGTERM, SIGINT, or the ``stop`` event): STOPPING=1, the control loop stops,
 the thruster goes neutral, the other tasks stop and the log is flushed last.
@@ -37,6 +38,7 @@ from daemon.config import DaemonConfig
 from daemon.control_loop import ControlLoop
 from daemon.devices import actuator_task, compass_task, positioning_task, rc_task
 from daemon.estimation import EstimatorTask
+from daemon.foxglove_live import FoxgloveLive
 from daemon.ground_commands import GroundCommands
 from daemon.handoff import INTERNAL_TOPICS
 from daemon.learner_service import LearnerService
@@ -165,7 +167,8 @@ async def run_daemon(config: DaemonConfig, bus: Bus | None = None,
             loop.add_signal_handler(sig, stop.set)
     config.state_dir.mkdir(parents=True, exist_ok=True)
     vehicle_id = config.zenoh.vehicle_id if config.zenoh is not None else RecorderConfig.vehicle_id
-    recorder = Recorder(bus, RecorderConfig(config.log_dir, vehicle_id=vehicle_id))
+    recorder = Recorder(bus, RecorderConfig(config.log_dir, vehicle_id=vehicle_id,
+                                            origin=config.origin))
     params = ParameterStore(config.state_dir, config_defaults(config))
     learner = LearnerService(bus, config.vessel, config.prior_std, config.state_dir, params)
     if config.mission is not None:
@@ -211,6 +214,10 @@ async def run_daemon(config: DaemonConfig, bus: Bus | None = None,
         zenoh = config.zenoh
         others.append(Supervised("zenoh", lambda: ZenohLink(bus, zenoh, commands,
                                                             params).run()))
+    if config.foxglove is not None:
+        foxglove = config.foxglove
+        others.append(Supervised("foxglove", lambda: FoxgloveLive(
+            bus, foxglove, config.origin, vehicle_id).run()))
     async with asyncio.TaskGroup() as group:
         recording = group.create_task(recorder.run())
         logging_events = group.create_task(log_events(bus))

@@ -17,6 +17,7 @@ from algorithms.model import PARAM_INDEX, ModelError, VesselModel, load_vessel
 from algorithms.scenario import Scenario, ScenarioError, load_scenario
 from algorithms.toml_file import read_toml
 from daemon.errors import UserError
+from daemon.foxglove_live import FoxgloveConfig
 from daemon.mavlink_link import MavlinkConfig, SigningKeyError, load_signing_key
 from daemon.mavlink_streams import DEFAULT_RATES_HZ, Origin
 from daemon.parameters import SPECS
@@ -107,6 +108,14 @@ class DaemonConfig:
     """The MAVLink link, or None when ``[mavlink] enabled = false``."""
     zenoh: ZenohConfig | None = None
     """The zenoh link, or None when ``[zenoh] enabled = false``."""
+    foxglove: FoxgloveConfig | None = None
+    """The Foxglove live view, or None when ``[foxglove] enabled = false``."""
+
+    @property
+    def origin(self) -> Origin | None:
+        """The world frame's latitude and longitude (``[mavlink.origin]``, read with the
+        MAVLink link enabled), for the global positions of MAVLink and Foxglove."""
+        return self.mavlink.origin if self.mavlink is not None else None
 
 
 class _Table:
@@ -348,6 +357,13 @@ def _zenoh(t: _Table) -> ZenohConfig | None:
     return ZenohConfig(vehicle_id, mode, listen, connect, scouting)
 
 
+def _foxglove(t: _Table) -> FoxgloveConfig | None:
+    enabled = t.boolean("enabled", False)
+    host = t.string("host", FoxgloveConfig.host)
+    port = t.integer("port", FoxgloveConfig.port, 0, 65535)
+    return FoxgloveConfig(host, port) if enabled else None
+
+
 def config_from_dict(data: dict, path: Path) -> DaemonConfig:
     """Validate parsed config data; relative paths are resolved against the file's folder."""
     where, base, problems = str(path), path.parent, []
@@ -429,13 +445,16 @@ def config_from_dict(data: dict, path: Path) -> DaemonConfig:
     z = top.table("zenoh")
     zenoh = _zenoh(z)
     z.finish()
+    fx = top.table("foxglove")
+    foxglove = _foxglove(fx)
+    fx.finish()
     top.finish()
     if problems:
         raise ConfigError("\n".join(problems))
     assert vessel is not None
     return DaemonConfig(path, vessel, mission, rate, compass, positioning, rc, actuators,
                         failsafe, prior_std, learning_rate, state_dir, log_dir, health_period,
-                        mavlink, zenoh)
+                        mavlink, zenoh, foxglove)
 
 
 def load_config(path: str | Path) -> DaemonConfig:

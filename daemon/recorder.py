@@ -32,7 +32,7 @@ from typing import Any
 
 from mcap.writer import CompressionType, Writer
 
-from daemon.bus import Bus, Stamped
+from daemon.bus import Bus, Clock, Stamped
 from daemon.foxglove_view import FoxgloveView
 from daemon.mavlink_streams import Origin
 from daemon.messages import TOPICS, Mode, ModeState
@@ -41,6 +41,24 @@ from daemon.schemas import encode, schema, schema_name
 log = logging.getLogger(__name__)
 
 PROFILE = "usv"
+
+
+class WallTime:
+    """Wall-clock ns of bus times: the bus clock's offset from the wall clock, taken once (a
+    SITL clock runs faster, and so do these times)."""
+
+    def __init__(self, clock: Clock) -> None:
+        self._clock = clock
+        self._wall0_ns = time.time_ns()
+        self._mono0_ns = clock.now_ns()
+
+    def of(self, t_ns: int) -> int:
+        """The wall-clock time of bus time ``t_ns``."""
+        return self._wall0_ns + (t_ns - self._mono0_ns)
+
+    def now(self) -> int:
+        """The wall-clock time of the bus clock's now."""
+        return self.of(self._clock.now_ns())
 
 
 @dataclass(frozen=True)
@@ -119,8 +137,7 @@ class Recorder:
         self._segment: _Segment | None = None
         self._index = 0
         self._view = FoxgloveView(config.origin)
-        self._wall0_ns = time.time_ns()
-        self._mono0_ns = bus.clock.now_ns()
+        self._wall = WallTime(bus.clock)
 
     @property
     def path(self) -> Path | None:
@@ -134,7 +151,7 @@ class Recorder:
         self._segment = _Segment(path, self.config.vehicle_id, kind, self._index,
                                  self.config.chunk_size)
         self.files.append(path)
-        opened_ns = self._wall0_ns + (self.bus.clock.now_ns() - self._mono0_ns)
+        opened_ns = self._wall.now()
         for topic in self.bus:
             if topic.name in TOPICS and topic.latest is not None:
                 self._write(topic.name, topic.latest, opened_ns)
@@ -144,9 +161,6 @@ class Recorder:
         if self._segment is not None:
             self._segment.finish(reason)
             self._segment = None
-
-    def _log_time(self, stamped: Stamped[Any]) -> int:
-        return self._wall0_ns + (stamped.t_ns - self._mono0_ns)
 
     def _write(self, name: str, stamped: Stamped[Any], log_time_ns: int) -> None:
         assert self._segment is not None
@@ -166,7 +180,7 @@ class Recorder:
                 self._close(why)
                 self._open("mission" if in_mission else "idle")
                 return  # the new file starts with the latest values, this one included
-        self._write(name, stamped, self._log_time(stamped))
+        self._write(name, stamped, self._wall.of(stamped.t_ns))
 
     async def run(self) -> None:
         """Record until cancelled; the open file is finished on every exit path."""

@@ -22,7 +22,8 @@ FOXGLOVE_SCHEMAS = {cls.get_schema().name: cls.get_schema()
 """Foxglove's own definitions (foxglove-sdk), by schema name."""
 
 
-def _message_class(name: str, data: bytes) -> Any:
+def message_class(name: str, data: bytes) -> Any:
+    """The protobuf message class of schema ``name`` from its FileDescriptorSet ``data``."""
     pool = descriptor_pool.DescriptorPool()
     for file in descriptor_pb2.FileDescriptorSet.FromString(data).file:
         pool.Add(file)
@@ -46,7 +47,7 @@ def read_checked(path: Path) -> dict[str, list[Any]]:
                 assert s.encoding == "protobuf", s.encoding
                 definition = FOXGLOVE_SCHEMAS[s.name]
                 assert s.data == definition.data, f"{s.name} is not Foxglove's definition"
-                classes[s.id] = _message_class(s.name, s.data)
+                classes[s.id] = message_class(s.name, s.data)
         for s, channel, message in reader.iter_messages():
             if channel.message_encoding == "json":
                 assert s.encoding == "jsonschema" and s.name == schema_name(TOPICS[channel.topic])

@@ -13,7 +13,8 @@ The daemon's MAVLink and zenoh links listen on free loopback ports (printed firs
 trailing number if that is in 1..255 (``usv7`` -> 7), else 1. ``--connect`` another
 vehicle's zenoh endpoint to join its network. ``--idle S`` keeps it alive in HOLD for S
 wall-clock seconds after its missions; ``--missions 0 --idle S`` flies none and idles
-disarmed (one of a fleet commanded by ``usv gcs``). SIGTERM or Ctrl-C stops the daemon
+disarmed (one of a fleet commanded by ``usv gcs``). ``--foxglove [PORT]`` serves the live
+view to Foxglove on ws://127.0.0.1:PORT (default 8765). SIGTERM or Ctrl-C stops the daemon
 cleanly (log files finished, zenoh session closed).
 """
 
@@ -64,6 +65,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--idle", type=float, default=0.0, metavar="S",
                    help="then stay in HOLD for S wall-clock seconds (default 0; 'inf': until "
                         "SIGTERM); with --missions 0, idle disarmed without flying")
+    p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve the live view to Foxglove on ws://127.0.0.1:PORT (default 8765)")
     p.set_defaults(func=main)
 
 
@@ -124,20 +127,27 @@ def plot_mission(s: MissionSummary, scenario, path: Path) -> None:
 
 async def run_sitl(scenario_path: Path, missions: int, speed: float, rate: float, out: Path,
                    seed: int = 0, vehicle_id: str = "sitl", idle_s: float = 0.0,
-                   connect: tuple[str, ...] = ()) -> list[MissionSummary] | None:
+                   connect: tuple[str, ...] = (), foxglove_port: int | None = None
+                   ) -> list[MissionSummary] | None:
     """Fly the missions, then idle in HOLD for ``idle_s`` s; returns the missions' summaries,
-    or None if SIGTERM/SIGINT stopped it before the missions ended."""
+    or None if SIGTERM/SIGINT stopped it before the missions ended. ``foxglove_port``: serve
+    the Foxglove live view there."""
     loop = asyncio.get_running_loop()
+    foxglove = ("" if foxglove_port is None else
+                f"\n[foxglove]\nenabled = true\nport = {foxglove_port}\n")
     terminated = asyncio.Event()  # the daemon sets it on SIGTERM/SIGINT once it runs
     for sig in (signal.SIGTERM, signal.SIGINT):  # until then, this does
         loop.add_signal_handler(sig, terminated.set)
     async with sitl_daemon(scenario_path, out, speed=speed, rate=rate, seed=seed,
                            vehicle_id=vehicle_id, stop=terminated,
-                           zenoh_connect=connect) as (world, bus):
+                           zenoh_connect=connect, extra=foxglove) as (world, bus):
         tm = world.telemetry
         print(f"MAVLink: a ground station on udpin:127.0.0.1:{tm.mavlink_port} (system "
               f"{tm.system_id}); zenoh: usv gcs --connect {tm.zenoh_endpoint} (vehicle "
               f"{tm.vehicle_id})", flush=True)
+        if foxglove_port is not None:
+            print(f"Foxglove: Open connection > Foxglove WebSocket > "
+                  f"ws://127.0.0.1:{foxglove_port}", flush=True)
         summaries: list[MissionSummary] | None = None
 
         async def work() -> None:
@@ -176,6 +186,8 @@ def main(args: argparse.Namespace) -> int:
     if not re.fullmatch(r"[A-Za-z0-9_.-]{1,64}", args.vehicle_id):
         raise UserError(f"--vehicle-id {args.vehicle_id!r}: use 1 to 64 letters, digits, "
                         "'_', '.' or '-'")
+    if args.foxglove is not None and not 1 <= args.foxglove <= 65535:
+        raise UserError(f"--foxglove {args.foxglove}: a TCP port in 1..65535")
     if not (args.speed > 0 and math.isfinite(args.speed)) or args.speed > 20:
         raise UserError("--speed must be a number in (0, 20]")
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -185,7 +197,7 @@ def main(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     summaries = asyncio.run(run_sitl(Path(args.scenario), args.missions, args.speed,
                                      args.rate, out, args.seed, args.vehicle_id, args.idle,
-                                     tuple(args.connect)))
+                                     tuple(args.connect), args.foxglove))
     if summaries is None:
         return 1
     out.mkdir(parents=True, exist_ok=True)

@@ -46,13 +46,14 @@ def _enabled(tmp_path, *replacements: tuple[str, str]) -> Path:
 
 def test_telemetry_is_off_by_default_and_enabled_links_get_their_documented_settings(tmp_path):
     cfg = load_config(EXAMPLE)
-    assert cfg.mavlink is None and cfg.zenoh is None
+    assert cfg.mavlink is None and cfg.zenoh is None and cfg.foxglove is None
     cfg = load_config(_enabled(tmp_path))
     assert cfg.mavlink.url == "udpout:127.0.0.1:14550" and cfg.mavlink.system_id == 1
     assert cfg.mavlink.rates_hz["ATTITUDE"] == 10.0 and cfg.mavlink.origin is None
     assert cfg.mavlink.signing_key_file is None
     assert cfg.zenoh.vehicle_id == "usv1" and cfg.zenoh.listen == ("tcp/127.0.0.1:7447",)
     assert cfg.zenoh.connect == () and cfg.zenoh.multicast_scouting is False
+    assert (cfg.foxglove.host, cfg.foxglove.port) == ("127.0.0.1", 8765)
 
 
 def test_telemetry_problems_are_one_line_each(tmp_path):
@@ -64,11 +65,12 @@ def test_telemetry_problems_are_one_line_each(tmp_path):
         ("system_id = 1 ", "system_id = 300 "), ('vehicle_id = "usv1"', 'vehicle_id = "usv/1"'),
         ('url = "udpout:127.0.0.1:14550"', 'url = "udp:14550"'),
         ('listen = ["tcp/127.0.0.1:7447"]', 'listen = ["7447"]'),
-        ("ATTITUDE = 10.0", "ATTITUDE = 500.0"))
+        ("ATTITUDE = 10.0", "ATTITUDE = 500.0"), ("port = 8765", "port = 87650"))
     with pytest.raises(ConfigError) as info:
         load_config(path)
     lines = str(info.value).splitlines()
-    assert len(lines) == 6, lines
+    assert len(lines) == 7, lines
+    assert any("foxglove.port = 87650" in line for line in lines)
     assert any("mavlink.url = 'udp:14550'" in line for line in lines)
     assert any("mavlink.system_id = 300" in line for line in lines)
     assert any("mavlink.rates_hz.ATTITUDE = 500" in line for line in lines)
