@@ -6,13 +6,16 @@ MCAP log (``daemon.recorder``): every bus topic as JSON with the project's schem
 them (bounded queues, oldest dropped), and ``Channel.log`` only queues to the SDK's own
 threads, which drop a slow client's oldest data: a viewer never holds up the control loop.
 The protocol does not replay the past, so the latest mission, plan, model and mode are sent
-again every ``resend_period_s`` for a viewer that connects later.
+again every ``resend_period_s`` for a viewer that connects later. foxglove-sdk 0.30's
+``server.stop()`` waits for every viewer's queued data, forever for one that stopped reading,
+so it runs on a thread of its own and the view gives it ``STOP_WAIT_S`` before leaving it.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import threading
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,6 +30,7 @@ from daemon.schemas import encode, schema, schema_name
 
 RESENT_TOPICS = ("mission", "plan", "model", "mode")
 """Topics that change seldom: sent again for viewers that connect after they changed."""
+STOP_WAIT_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -87,11 +91,24 @@ class FoxgloveLive:
         finally:
             for sub in subs.values():
                 sub.close()
-            if server is not None:
-                server.stop()
             for channel in self._channels.values():
                 channel.close()
             self._channels.clear()
+            if server is not None:
+                await self._stop(server)
+
+    async def _stop(self, server: Any) -> None:
+        port = server.port
+        stopping = threading.Thread(target=server.stop, name="foxglove-stop", daemon=True)
+        stopping.start()
+        for _ in range(round(STOP_WAIT_S / 0.05)):
+            if not stopping.is_alive():
+                return
+            await asyncio.sleep(0.05)
+        self.bus["events"].publish(Event(
+            self.bus.clock.now_ns(), Severity.WARNING, "foxglove",
+            f"a viewer stopped reading: the server on port {port} stops in the "
+            "background"))
 
     async def _forward(self, name: str, sub: Any) -> None:
         while True:

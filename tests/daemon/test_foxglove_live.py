@@ -1,6 +1,6 @@
 """The Foxglove live view on a bus: a viewer that stops reading loses its oldest messages
-(foxglove-sdk's per-client backlog) instead of holding up the bus, and another viewer still
-gets the newest state at once."""
+(foxglove-sdk's per-client backlog) instead of holding up the bus, another viewer still
+gets the newest state at once, and the view stops even with a viewer that never reads."""
 
 from __future__ import annotations
 
@@ -20,14 +20,14 @@ from daemon.foxglove_live import FoxgloveConfig, FoxgloveLive
 from daemon.messages import PlanMessage, VehicleState
 
 SUBPROTOCOL = "foxglove.sdk.v1"
-PLANS = 20  # ~0.5 MB each in Foxglove's SceneUpdate: more than the sockets buffer
+PLANS = 12  # ~0.5 MB each in Foxglove's SceneUpdate: more than the sockets buffer (~4 MB)
 STATES = 1500  # then more messages than the SDK keeps per client (1024)
 
 
 async def _subscribe(url: str, topics: set[str], sock: socket.socket | None = None
                      ) -> tuple[object, dict[int, dict]]:
     """A client subscribed to ``topics``; the advertised channels by subscription id."""
-    ws = await websockets.connect(url, subprotocols=[SUBPROTOCOL], sock=sock,
+    ws = await websockets.connect(url, subprotocols=[SUBPROTOCOL], sock=sock, close_timeout=0.5,
                                   max_queue=1 if sock else 16)
     while True:
         op = json.loads(await asyncio.wait_for(ws.recv(), 5.0))
@@ -54,6 +54,7 @@ def _state(x: float, bus: Bus) -> VehicleState:
 
 
 @pytest.mark.asyncio
+@pytest.mark.timeout(120, method="thread")  # a blocked event loop would never time out
 async def test_a_stalled_viewer_holds_up_nothing() -> None:
     bus = Bus()
     bus.bind_loop(asyncio.get_running_loop())
@@ -65,6 +66,7 @@ async def test_a_stalled_viewer_holds_up_nothing() -> None:
             "live view on ")
         stalled, stalled_channels = await _subscribe(url, {"/usv/plan", "state"},
                                                      _small_socket(url))
+        never_reads, _ = await _subscribe(url, {"/usv/plan"}, _small_socket(url))
         path = tuple((0.01 * k, 0.0) for k in range(2000))
         for k in range(PLANS):
             bus["plan"].publish(PlanMessage(bus.clock.now_ns(), "c", "{}", 1.0, 0.0, 0.0,
@@ -93,6 +95,12 @@ async def test_a_stalled_viewer_holds_up_nothing() -> None:
                     xs.append(json.loads(frame[13:])["pose"][0])
         assert xs[-1] == -1.0 and xs[-2] == STATES - 1 and xs[:-1] == sorted(xs[:-1])
         assert len(xs) < STATES  # what the stalled viewer could not take was dropped
+
+        task.cancel()  # SIGTERM with a viewer that never reads: the view still stops
+        await asyncio.gather(task, return_exceptions=True)
+        texts = [e.value.text for e in iter(events.get_nowait, None)]
+        assert any("a viewer stopped reading" in t for t in texts), texts
+        await never_reads.close()
     finally:
         task.cancel()
         await asyncio.gather(task, return_exceptions=True)
