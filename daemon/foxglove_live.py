@@ -79,8 +79,13 @@ class FoxgloveLive:
         server = None
         try:
             self._advertise()
-            server = foxglove.start_server(name=f"usv {self.vehicle_id}", host=self.config.host,
-                                           port=self.config.port, context=self._context)
+            try:
+                server = foxglove.start_server(
+                    name=f"usv {self.vehicle_id}", host=self.config.host,
+                    port=self.config.port, context=self._context)
+            except RuntimeError as exc:  # the supervisor reports it and tries again
+                raise RuntimeError(f"[foxglove] host = {self.config.host!r}, port = "
+                                   f"{self.config.port}: {exc}") from None
             self.bus["events"].publish(Event(
                 self.bus.clock.now_ns(), Severity.INFO, "foxglove",
                 f"live view on ws://{self.config.host}:{server.port}"))

@@ -104,3 +104,17 @@ async def test_a_stalled_viewer_holds_up_nothing() -> None:
     finally:
         task.cancel()
         await asyncio.gather(task, return_exceptions=True)
+
+
+@pytest.mark.asyncio
+async def test_a_port_in_use_is_one_line_naming_the_config_keys() -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        bus = Bus()
+        declare_topics(bus)
+        with pytest.raises(RuntimeError) as info:
+            await FoxgloveLive(bus, FoxgloveConfig(port=port), None).run()
+    assert str(info.value).startswith(f"[foxglove] host = '127.0.0.1', port = {port}: ")
+    assert "in use" in str(info.value) and "\n" not in str(info.value)
