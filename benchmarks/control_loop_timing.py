@@ -6,8 +6,10 @@ ticks), and re-enters AUTO every 12 s so planning overlaps flight. Reported: wak
 lateness of the loop's periods (p50, p99, max: the jitter against its absolute deadlines),
 overruns, the daemon's CPU share and resident memory (and its worker processes'). The
 numbers come from the daemon's own LoopTiming messages in its MCAP log and from /proc.
+``--foxglove`` runs it twice, without and then with the Foxglove live view serving one
+viewer that reads every channel and one that stopped reading, and prints the ratios.
 
-    .venv/bin/python benchmarks/control_loop_timing.py [--seconds 40] [--rate 10]
+    .venv/bin/python benchmarks/control_loop_timing.py [--seconds 40] [--rate 10] [--foxglove]
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import asyncio
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -62,15 +65,51 @@ def children(pid: int) -> list[int]:
     return out
 
 
-async def bench(seconds: float, rate: float) -> dict:
+async def viewer(port: int, reads: bool) -> None:
+    """A Foxglove WebSocket client subscribed to every channel; reading, or stalled (a small
+    receive buffer it never empties)."""
+    import websockets
+
+    while True:  # until the daemon's server is up
+        sock = socket.socket()
+        if not reads:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        try:
+            sock.connect(("127.0.0.1", port))
+            break
+        except OSError:
+            sock.close()
+            await asyncio.sleep(0.1)
+    async with websockets.connect(f"ws://127.0.0.1:{port}", sock=sock, close_timeout=0.5,
+                                  subprotocols=["foxglove.sdk.v1"]) as ws:
+        while True:
+            frame = await ws.recv()
+            if isinstance(frame, str) and json.loads(frame)["op"] == "advertise":
+                await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                    {"id": c["id"], "channelId": c["id"]} for c in json.loads(frame)["channels"]]}))
+                if not reads:
+                    await asyncio.Event().wait()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+async def bench(seconds: float, rate: float, foxglove: bool = False) -> dict:
     scenario = load_scenario(SCENARIO)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         (tmp / "dev").mkdir()
         world = SitlWorld(scenario, load_vessel(vessel_ref(SCENARIO)).limits, tmp / "dev",
                           ScaledClock(1.0))
-        config = sitl_config(world, SCENARIO, tmp / "out", control_rate_hz=rate)
+        port = free_port()
+        extra = f"\n[foxglove]\nenabled = true\nport = {port}\n" if foxglove else ""
+        config = sitl_config(world, SCENARIO, tmp / "out", control_rate_hz=rate, extra=extra)
         task = asyncio.create_task(world.run())
+        viewers = [asyncio.create_task(viewer(port, reads)) for reads in (True, False)
+                   if foxglove]
         proc = subprocess.Popen([sys.executable, "-m", "daemon.cli", "daemon", "--config",
                                  str(config), "--log-level", "WARNING"], cwd=ROOT,
                                 env={**os.environ, "PYTHONPATH": str(ROOT)},
@@ -98,8 +137,9 @@ async def bench(seconds: float, rate: float) -> dict:
         finally:
             if proc.poll() is None:
                 proc.kill()
-            task.cancel()
-            await asyncio.gather(task, return_exceptions=True)
+            for t in (task, *viewers):
+                t.cancel()
+            await asyncio.gather(task, *viewers, return_exceptions=True)
             for device in (world.positioning.device, world.compass.device, world.rc.device):
                 device.unplug()
         timing = None
@@ -112,21 +152,36 @@ async def bench(seconds: float, rate: float) -> dict:
                 "rss_mb_max": rss_max, "worker_rss_mb": workers}
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--seconds", type=float, default=40.0)
-    p.add_argument("--rate", type=float, default=10.0)
-    args = p.parse_args()
-    r = asyncio.run(bench(args.seconds, args.rate))
+def report(r: dict, what: str) -> None:
+    """Print one run's numbers."""
     t = r["timing"]
     print(f"control loop at {r['rate_hz']:g} Hz for {r['seconds']:g} s, "
-          f"{r['plans_requested']} plans computed meanwhile, MCAP log recording")
+          f"{r['plans_requested']} plans computed meanwhile, MCAP log recording{what}")
     print(f"  ticks {t['ticks']}, overruns {t['overruns']}")
     print(f"  period lateness (jitter) p50 {t['late_p50_ms']:.3f} ms, p99 "
           f"{t['late_p99_ms']:.3f} ms, max {t['late_max_ms']:.3f} ms")
     print(f"  daemon CPU share {100 * r['cpu_share']:.1f} % of one core, RSS max "
           f"{r['rss_mb_max']:.0f} MB; workers RSS "
           + ", ".join(f"{v:.0f} MB" for v in r["worker_rss_mb"].values()))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--seconds", type=float, default=40.0)
+    p.add_argument("--rate", type=float, default=10.0)
+    p.add_argument("--foxglove", action="store_true",
+                   help="also with the Foxglove live view and two viewers; print ratios")
+    args = p.parse_args()
+    base = asyncio.run(bench(args.seconds, args.rate))
+    report(base, "")
+    if args.foxglove:
+        live = asyncio.run(bench(args.seconds, args.rate, foxglove=True))
+        report(live, ", Foxglove live view to a reading and a stalled viewer")
+        b, f = base["timing"], live["timing"]
+        print(f"  ratio live/base: lateness p50 {f['late_p50_ms'] / b['late_p50_ms']:.2f}, "
+              f"p99 {f['late_p99_ms'] / b['late_p99_ms']:.2f}, CPU share "
+              f"{live['cpu_share'] / base['cpu_share']:.2f}, overruns {f['overruns']} vs "
+              f"{b['overruns']}")
 
 
 if __name__ == "__main__":
