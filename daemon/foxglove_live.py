@@ -69,9 +69,14 @@ class FoxgloveLive:
                     context=self._context)
 
     def _log(self, name: str, stamped: Stamped[Any], log_time_ns: int) -> None:
-        self._channels[name].log(encode(stamped.value), log_time=log_time_ns)
+        """Encode and send only what some viewer subscribed to (the view still sees all)."""
+        channel = self._channels[name]
+        if channel.has_sinks():
+            channel.log(encode(stamped.value), log_time=log_time_ns)
         for topic, message in self._view.messages(name, stamped.value, log_time_ns):
-            self._channels[topic].log(message.encode(), log_time=log_time_ns)
+            channel = self._channels[topic]
+            if channel.has_sinks():
+                channel.log(message.encode(), log_time=log_time_ns)
 
     async def run(self) -> None:
         """Start the server, then forward every topic until cancelled."""
