@@ -22,6 +22,7 @@ from algorithms.error_stats import CROSS, ErrorPrediction
 from algorithms.maneuvers import Plan
 from algorithms.scenario import Scenario
 from daemon.errors import UserError
+from daemon.plan_envelope import envelope_edges, path_envelope
 from sim.montecarlo import MonteCarloResult
 
 OBSTACLE = "0.6"
@@ -35,25 +36,6 @@ TREE = "tab:purple"
 WAYPOINT = "tab:pink"
 MAP_PADDING = 0.08
 """Share of the data's extent added around a map, so nothing sits on its edge."""
-
-
-def _envelope(pose: np.ndarray, ref_heading: np.ndarray, sigma: np.ndarray) -> tuple:
-    """Left and right edges of pose +- sigma across the reference heading."""
-    nx, ny = -np.sin(ref_heading), np.cos(ref_heading)
-    left = np.stack([pose[:, 0] + sigma * nx, pose[:, 1] + sigma * ny], axis=-1)
-    right = np.stack([pose[:, 0] - sigma * nx, pose[:, 1] - sigma * ny], axis=-1)
-    return left, right
-
-
-def path_envelope(path: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Left and right edges of ``path`` +- sigma across the path's own direction (for a
-    path without its reference headings: a logged or published mean path)."""
-    direction = np.gradient(path, axis=0)
-    heading = np.arctan2(direction[:, 1], direction[:, 0])
-    step = np.hypot(direction[:, 0], direction[:, 1])
-    moving = step > 0.3 * max(float(np.median(step)), 1e-12)
-    held = np.maximum.accumulate(np.where(moving, np.arange(len(path)), 0))
-    return _envelope(path, heading[held], sigma)  # turning in place: the last heading moved
 
 
 def draw_band(ax: Axes, left: np.ndarray, right: np.ndarray, label: str | None,
@@ -137,7 +119,7 @@ def draw_plan(ax: Axes, scenario: Scenario, plan: Plan) -> None:
 def draw_prediction(ax: Axes, pred: ErrorPrediction) -> None:
     """The predicted mean path and its one-sigma cross-track envelope (Algorithm 5)."""
     mean = pred.mean_pose
-    left, right = _envelope(mean, pred.ref_pose[:, 2], pred.std(CROSS))
+    left, right = envelope_edges(mean, pred.ref_pose[:, 2], pred.std(CROSS))
     draw_band(ax, left, right, "predicted 1 sigma")
     ax.plot(mean[:, 0], mean[:, 1], "--", color=PREDICTED, lw=1.5, zorder=6,
             label="predicted mean")
@@ -161,7 +143,7 @@ def plot_prediction(
         draw_group(ax, list(mc.trajectories), "Monte Carlo runs", color=RUNS, lw=0.4,
                    alpha=0.3, zorder=1.5)
         mc_pose = np.nanmean(mc.pose, axis=0)
-        left, right = _envelope(mc_pose, pred.ref_pose[:, 2], mc.std()[:, CROSS])
+        left, right = envelope_edges(mc_pose, pred.ref_pose[:, 2], mc.std()[:, CROSS])
         draw_group(ax, [left, right], "Monte Carlo 1 sigma", color=MEASURED, lw=1.0, ls=":",
                    zorder=5)
         ax.plot(mc_pose[:, 0], mc_pose[:, 1], "-", color=MEASURED, lw=3.0, alpha=0.8,
