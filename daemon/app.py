@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import signal
 import time
@@ -205,6 +206,10 @@ async def run_daemon(config: DaemonConfig, bus: Bus | None = None,
     ]
     if config.mavlink is not None:
         mavlink = config.mavlink
+        if config.mission is not None:  # the chart's obstacles are not the GCS's to clear
+            charted = scenario_mission(config.mission).obstacles
+            mavlink = dataclasses.replace(
+                mavlink, mission=dataclasses.replace(mavlink.mission, charted=charted))
         others.append(Supervised("mavlink", lambda: MavlinkLink(bus, mavlink, commands,
                                                                 params).run()))
     if config.zenoh is not None:

@@ -116,6 +116,11 @@ class Topic(Generic[T]):
     _subscriptions: set[Subscription[T]] = field(default_factory=set)
     _changed: asyncio.Event | None = None
 
+    def clear(self) -> None:
+        """Forget the latest value (a mission cleared); subscribers are not told, so the
+        caller publishes an event saying so."""
+        self.latest = None
+
     def publish(self, value: T) -> Stamped[T]:
         """Set the latest value and hand it to every subscriber; never blocks."""
         if not isinstance(value, self.type):

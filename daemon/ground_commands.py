@@ -8,7 +8,7 @@ answered once, through the same rules the RC obeys, so no ground command can byp
 * SetMode: ``ModeManager.command_mode`` (MANUAL only from the RC; nothing while the RC is
   in MANUAL; AUTO refused without a mission or disarmed, since the mode manager would
   refuse it one period later anyway).
-* SetMission: accepted unless a mission runs (AUTO): the plan being flown and its
+* SetMission, ClearMission: accepted unless a mission runs (AUTO): the plan being flown and its
   controllers were made for the current mission, so a new one waits until the vehicle is
   in HOLD; the link publishes the accepted mission.
 * StartMission: AUTO as above; the control loop requests the plan as it enters AUTO.
@@ -38,6 +38,7 @@ from daemon.parameters import ParameterError, ParameterStore
 from daemon.tuning import AT_START, LQR, PLANNING, control_weights
 from daemon.vehicle_commands import (
     Arm,
+    ClearMission,
     CommandChannel,
     PendingCommand,
     Replan,
@@ -103,7 +104,7 @@ class GroundCommands:
                     pending.reject(f"re-plan only in AUTO (mode is {modes.mode})")
                 else:
                     self._plan(pending, control, replan=True)
-            case SetMission():
+            case SetMission() | ClearMission():
                 self._reply(pending, "a mission is running (AUTO): switch to HOLD before "
                             "replacing it" if modes.mode is Mode.AUTO else None)
             case SetParameter(name=name, value=value):

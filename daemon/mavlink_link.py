@@ -1,18 +1,34 @@
 """The vehicle's MAVLink 2 link (pymavlink) over UDP or a serial radio modem.
 
-A surface boat (MAV_TYPE_SURFACE_BOAT, component MAV_COMP_ID_AUTOPILOT1) that stock
-ground stations recognise: HEARTBEAT at 1 Hz (modes in ``daemon.mavlink_streams``), the
+A surface boat that stock ground stations recognise as ArduPilot Rover (MAV_TYPE_SURFACE_BOAT,
+MAV_AUTOPILOT_ARDUPILOTMEGA, component MAV_COMP_ID_AUTOPILOT1), and that behaves like it
+where they rely on it: HEARTBEAT at 1 Hz (modes in ``daemon.mavlink_streams``), the
 telemetry streams at configurable rates (REQUEST_MESSAGE and SET_MESSAGE_INTERVAL
 honoured), STATUSTEXT for every bus event, the mission protocol
 (``daemon.mavlink_mission``), the parameter protocol (``daemon.mavlink_params``) and
 COMMAND_LONG / COMMAND_INT with COMMAND_ACK:
 
 * MAV_CMD_COMPONENT_ARM_DISARM (param1 1 arm, 0 disarm) -> Arm
-* MAV_CMD_DO_SET_MODE (param1 base mode with CUSTOM_MODE_ENABLED, param2 custom mode)
-  -> SetMode
-* MAV_CMD_MISSION_START -> StartMission;  MAV_CMD_USER_1 (31010) "re-plan" -> Replan.
+* MAV_CMD_DO_SET_MODE (param1 base mode with CUSTOM_MODE_ENABLED, param2 Rover's custom
+  mode, param3 0) and SET_MODE: HOLD -> SetMode; AUTO -> StartMission, answered without
+  IN_PROGRESS (a mode change is not expected to send it; MAVSDK reads it as BUSY) within
+  MODE_ANSWER_S: DENIED with the reason if the daemon refuses AUTO (no mission, disarmed,
+  failsafe, RC in MANUAL...) or planning fails by then, ACCEPTED once the plan runs or,
+  if it is still being computed, when AUTO is entered, with the plan's outcome as a
+  STATUSTEXT ("AUTO: the plan is running" / "AUTO ended: why"); a client's
+  retransmissions wait for that one answer; any
+  other Rover mode (RTL, LOITER, GUIDED...) or a PX4-style sub mode in param3 is DENIED
+  with a STATUSTEXT naming it.
+* MAV_CMD_MISSION_START -> StartMission (in AUTO: ACCEPTED, the mission already runs;
+  MAVSDK sends it after its AUTO mode change);  MAV_CMD_USER_1 (31010) "re-plan" -> Replan.
   Both answer MAV_RESULT_IN_PROGRESS (after 0.1 s, then each second) while the planner
   works, then ACCEPTED or DENIED.
+* MAV_CMD_DO_PAUSE_CONTINUE: param1 0 -> HOLD, 1 -> StartMission (a fresh plan from here).
+* MAV_CMD_NAV_RETURN_TO_LAUNCH: DENIED with the reason (see ``RTL_REFUSAL``).
+* MAV_CMD_GET_HOME_POSITION: HOME_POSITION (the launch point, ``BusView.home``).
+
+Every refusal's reason is the daemon's own (the mode manager's, the planner's), relayed in
+the STATUSTEXT "Command refused: ..." sent with the DENIED COMMAND_ACK.
 
 Commands go to the daemon through ``daemon.vehicle_commands.CommandChannel``; the link
 changes nothing itself. Nothing blocks the event loop: the socket or serial port is
@@ -29,6 +45,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
 import logging
 import math
 import os
@@ -41,6 +58,7 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from daemon.atomic_file import write_atomically
 from daemon.bus import Bus
 from daemon.errors import UserError
 from daemon.mavlink_mission import MissionConfig, MissionProtocol
@@ -48,6 +66,7 @@ from daemon.mavlink_params import ParamProtocol
 from daemon.mavlink_streams import (
     DEFAULT_RATES_HZ,
     MODES_BY_NUMBER,
+    ROVER_MODES,
     SEVERITIES,
     STREAMS,
     BusView,
@@ -55,7 +74,7 @@ from daemon.mavlink_streams import (
     heartbeat_fields,
     statustext_chunks,
 )
-from daemon.messages import Event, ModeState
+from daemon.messages import Event, Mode, ModeState
 from daemon.parameters import ParameterStore
 from daemon.vehicle_commands import (
     LONG_RUNNING,
@@ -70,12 +89,17 @@ log = logging.getLogger(__name__)
 
 MAV_CMD_REPLAN = mavlink.MAV_CMD_USER_1
 """The project's re-plan command (no standard one exists)."""
+RTL_REFUSAL = ("RTL is not supported: the planner flies the uploaded mission only; upload a "
+               "mission to the launch point and start it")
+GROUND_MODES = "HOLD or AUTO (MANUAL is the RC switch's)"
 
 UNSIGNED_ALLOWED = frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT,
                               mavlink.MAVLINK_MSG_ID_RADIO_STATUS})
 MIN_INTERVAL_US = 10_000
 FIRST_PROGRESS_S = 0.1
 PROGRESS_PERIOD_S = 1.0
+MODE_ANSWER_S = 1.0
+"""A mode change is answered within this long (clients such as MAVSDK give up after 2 s)."""
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -90,6 +114,19 @@ STREAM_IDS = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DEFAU
 
 class SigningKeyError(UserError):
     """A signing key file that is missing, readable by others or not 32 bytes."""
+
+
+def key_from_passphrase(passphrase: str) -> bytes:
+    """The 32-byte signing key of a passphrase: its SHA-256, the rule of MAVProxy's
+    ``signing key`` / ``signing setup`` and QGroundControl's signing passphrase."""
+    return hashlib.sha256(passphrase.encode("utf-8")).digest()
+
+
+def write_signing_key(path: Path, passphrase: str) -> None:
+    """Write the passphrase's key as 64 hex digits, readable by its owner only (0600)."""
+    if not passphrase:
+        raise SigningKeyError("the signing passphrase is empty")
+    write_atomically(path, key_from_passphrase(passphrase).hex() + "\n")
 
 
 def load_signing_key(path: Path) -> bytes:
@@ -172,6 +209,7 @@ class MavlinkLink:
         self._t0_ns = bus.clock.now_ns()
         self._text_id = 0
         self._tasks: set[asyncio.Task[None]] = set()
+        self._answering: set[tuple[int, int, int]] = set()
         self._key = (None if config.signing_key_file is None
                      else load_signing_key(config.signing_key_file))
         self.conn: Any = None
@@ -199,7 +237,7 @@ class MavlinkLink:
             self.conn.setup_signing(self._key, sign_outgoing=True,
                                     allow_unsigned_callback=self._allow_unsigned)
         self.mission = MissionProtocol(self, self.bus, self.commands, self.config.mission,
-                                       self.config.origin)
+                                       self.config.origin, self.view)
         self.params_protocol = ParamProtocol(self, self._params, self.commands,
                                              self.config.command_timeout_s)
 
@@ -309,9 +347,31 @@ class MavlinkLink:
                 return
             self._spawn(self._submit(msg, command, Arm(p1 == 1.0, "mavlink")))
         elif command == mavlink.MAV_CMD_DO_SET_MODE:
+            if msg.param3 != 0.0:
+                self._refuse(msg, command, mavlink.MAV_RESULT_DENIED,
+                             f"set mode param3 {msg.param3:g} (a PX4 sub mode) is not used: "
+                             "this boat takes ArduPilot Rover mode numbers in param2")
+                return
             self._set_mode(msg, command, p1, p2)
         elif command == mavlink.MAV_CMD_MISSION_START:
+            if self._in_auto():
+                self.counters.commands_accepted += 1
+                self.say(mavlink.MAV_SEVERITY_INFO, "Mission already running (AUTO); "
+                         f"command {MAV_CMD_REPLAN} re-plans from here")
+                self._ack(msg, command, mavlink.MAV_RESULT_ACCEPTED)
+                return
             self._spawn(self._submit(msg, command, StartMission("mavlink")))
+        elif command == mavlink.MAV_CMD_DO_PAUSE_CONTINUE:
+            if p1 not in (0.0, 1.0):
+                self._refuse(msg, command, mavlink.MAV_RESULT_DENIED,
+                             f"pause/continue param1 must be 0 or 1, not {p1}")
+                return
+            self._spawn(self._submit(msg, command, StartMission("mavlink") if p1 == 1.0
+                                     else SetMode(Mode.HOLD, "mavlink")))
+        elif command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            self._refuse(msg, command, mavlink.MAV_RESULT_DENIED, RTL_REFUSAL)
+        elif command == mavlink.MAV_CMD_GET_HOME_POSITION:
+            self._request_message(msg, command, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
         elif command == MAV_CMD_REPLAN:
             self._spawn(self._submit(msg, command, Replan("mavlink")))
         elif command == mavlink.MAV_CMD_REQUEST_MESSAGE:
@@ -341,24 +401,62 @@ class MavlinkLink:
             self._refuse(msg, command_id, mavlink.MAV_RESULT_DENIED,
                          "set mode needs MAV_MODE_FLAG_CUSTOM_MODE_ENABLED")
             return
-        mode = MODES_BY_NUMBER.get(int(custom)) if custom == int(custom) else None
+        number = int(custom) if custom == int(custom) else -1
+        mode = MODES_BY_NUMBER.get(number)
         if mode is None:
-            known = ", ".join(f"{n}={m.value}" for n, m in MODES_BY_NUMBER.items())
-            self._refuse(msg, command_id, mavlink.MAV_RESULT_DENIED,
-                         f"unknown custom mode {custom:g} ({known})")
+            name = ROVER_MODES.get(number, f"custom mode {custom:g}")
+            reason = RTL_REFUSAL if name == "RTL" else (
+                f"{name} is not a mode of this boat; ask for {GROUND_MODES}")
+            self._refuse(msg, command_id, mavlink.MAV_RESULT_DENIED, reason)
             return
-        self._spawn(self._submit(msg, command_id, SetMode(mode, "mavlink")))
+        if mode is Mode.AUTO and not self._in_auto():
+            request: Any = StartMission("mavlink")
+        else:
+            request = SetMode(mode, "mavlink")
+        self._spawn(self._submit(msg, command_id, request, progress=False))
 
-    async def _submit(self, msg: Any, command: int, request: Any) -> None:
+    def _in_auto(self) -> bool:
+        mode = self.view.latest("mode", ModeState)
+        return mode is not None and mode.mode is Mode.AUTO
+
+    async def _submit(self, msg: Any, command: int, request: Any, progress: bool = True) -> None:
+        """Hand ``request`` to the daemon and acknowledge its answer; a retransmission of a
+        command still being answered (same sender, same command) waits for that answer
+        instead of asking twice."""
+        key = (msg.get_srcSystem(), msg.get_srcComponent(), command)
+        if key in self._answering:
+            return
+        self._answering.add(key)
+        try:
+            await self._answer(msg, command, request, progress)
+        finally:
+            self._answering.discard(key)
+
+    async def _answer(self, msg: Any, command: int, request: Any, progress: bool) -> None:
+        """The COMMAND_ACK(s) of one command. A planning command reports IN_PROGRESS until
+        the plan runs; a mode change (``progress`` False) reports none: if the daemon has not
+        refused it within MODE_ANSWER_S, AUTO is entered and the plan is being computed, so
+        it is ACCEPTED then and the plan's outcome follows as a STATUSTEXT."""
         long_running = isinstance(request, LONG_RUNNING)
         timeout = self.config.plan_timeout_s if long_running else self.config.command_timeout_s
         answer = asyncio.ensure_future(self.commands.submit(request, timeout))
         wait_s = FIRST_PROGRESS_S
-        while long_running and not answer.done():
+        while long_running and progress and not answer.done():
             await asyncio.wait({answer}, timeout=wait_s)
             if not answer.done():
                 self._ack(msg, command, mavlink.MAV_RESULT_IN_PROGRESS, 255)
             wait_s = PROGRESS_PERIOD_S
+        if long_running and not progress:
+            await asyncio.wait({answer}, timeout=MODE_ANSWER_S)
+            if not answer.done():
+                self.counters.commands_accepted += 1
+                self.say(mavlink.MAV_SEVERITY_INFO, "AUTO: planning, the outcome follows")
+                self._ack(msg, command, mavlink.MAV_RESULT_ACCEPTED)
+                reply = await answer
+                self.say(*((mavlink.MAV_SEVERITY_INFO, "AUTO: the plan is running")
+                           if reply.accepted else
+                           (mavlink.MAV_SEVERITY_WARNING, f"AUTO ended: {reply.reason}")))
+                return
         reply = await answer
         if reply.accepted:
             self.counters.commands_accepted += 1
@@ -376,7 +474,7 @@ class MavlinkLink:
             mode = self.view.latest("mode", ModeState)
             base, custom, status = heartbeat_fields(mode)
             return [self.mav.heartbeat_encode(mavlink.MAV_TYPE_SURFACE_BOAT,
-                                              mavlink.MAV_AUTOPILOT_GENERIC, base, custom,
+                                              mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, custom,
                                               status)]
         if msg_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return [self._autopilot_version()]

@@ -4,8 +4,10 @@ This is the frame edge: the world frame (X, Y, psi counter-clockwise from X) bec
 with x = X, y = -Y, yaw = -psi (ARCHITECTURE.md). Each stream is a function of the latest
 bus values returning the messages to send (none while its data has not arrived yet).
 
-Modes travel in HEARTBEAT.custom_mode with ArduPilot Rover's numbers, so people who know
-Rover read them at once: MANUAL = 0, HOLD = 4, AUTO = 10. base_mode always has
+The vehicle presents itself as ArduPilot Rover on a boat (MAV_AUTOPILOT_ARDUPILOTMEGA,
+MAV_TYPE_SURFACE_BOAT), the identity every stock ground station decodes for boats: modes
+travel in HEARTBEAT.custom_mode with Rover's numbers, MANUAL = 0, HOLD = 4, AUTO = 10
+(Rover's other modes, ``ROVER_MODES``, are refused by name). base_mode always has
 CUSTOM_MODE_ENABLED; SAFETY_ARMED when armed; MANUAL_INPUT_ENABLED in MANUAL;
 AUTO_ENABLED | GUIDED_ENABLED in AUTO. system_status is BOOT before the first mode
 message, CRITICAL while a failsafe is in force, ACTIVE when armed in MANUAL or AUTO (the
@@ -20,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
+from shapely.geometry import Point, Polygon
 
 from algorithms.model import PARAM_NAMES
 from daemon.bus import Bus
@@ -41,6 +44,11 @@ CUSTOM_MODES: dict[Mode, int] = {Mode.MANUAL: 0, Mode.HOLD: 4, Mode.AUTO: 10}
 
 MODES_BY_NUMBER: dict[int, Mode] = {v: k for k, v in CUSTOM_MODES.items()}
 
+ROVER_MODES: dict[int, str] = {0: "MANUAL", 1: "ACRO", 3: "STEERING", 4: "HOLD", 5: "LOITER",
+                               6: "FOLLOW", 7: "SIMPLE", 8: "DOCK", 9: "CIRCLE", 10: "AUTO",
+                               11: "RTL", 12: "SMART_RTL", 15: "GUIDED", 16: "INITIALISING"}
+"""ArduPilot Rover's custom_mode names (what a GCS may ask for; only CUSTOM_MODES exist)."""
+
 SEVERITIES: dict[Severity, int] = {
     Severity.INFO: mavlink.MAV_SEVERITY_INFO,
     Severity.WARNING: mavlink.MAV_SEVERITY_WARNING,
@@ -50,8 +58,11 @@ SEVERITIES: dict[Severity, int] = {
 EARTH_RADIUS_M = 6378137.0
 STATUSTEXT_LEN = 50
 
+HEADING_BITS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+                | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL | mavlink.MAV_SYS_STATUS_AHRS)
+"""The heading sensor (a compass-IMU) stands for the attitude sensors a GCS checks."""
 SENSOR_BITS: tuple[tuple[str, int], ...] = (
-    ("compass", mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG),
+    ("compass", HEADING_BITS),
     ("position", mavlink.MAV_SYS_STATUS_SENSOR_GPS),
     ("rc", mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER),
     ("actuator", mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS),
@@ -130,11 +141,22 @@ class Origin:
 
 
 class BusView:
-    """The latest value of each topic the streams read (None until published)."""
+    """The latest value of each topic the streams read (None until published), and home."""
 
     def __init__(self, bus: Bus, origin: Origin | None) -> None:
         self.bus = bus
         self.origin = origin
+        self._home: tuple[float, float] | None = None
+
+    def home(self) -> tuple[float, float] | None:
+        """The launch point, NED (x, y): where the boat is while disarmed, frozen from
+        arming on (as ArduPilot sets home when it arms); None before the first state."""
+        state: VehicleState | None = self.latest("state", VehicleState)
+        mode: ModeState | None = self.latest("mode", ModeState)
+        if state is not None and (self._home is None or mode is None or not mode.armed):
+            x, y, _ = ned_pose(state.pose)
+            self._home = (x, y)
+        return self._home
 
     def latest(self, name: str, type_: type) -> Any:
         """The latest value of topic ``name`` or None."""
@@ -182,7 +204,22 @@ def _global_position(mav: mavlink.MAVLink, view: BusView, t_ms: int) -> list[Any
                                            round(vx * 100), round(vy * 100), 0, hdg)]
 
 
+def inside_fence(view: BusView) -> bool | None:
+    """Whether the boat is inside an obstacle of the mission in force (None: no obstacles)."""
+    mission: Mission | None = view.latest("mission", Mission)
+    state: VehicleState | None = view.latest("state", VehicleState)
+    if mission is None or not mission.obstacles:
+        return None
+    if state is None:
+        return False
+    point = Point(state.pose[0], state.pose[1])
+    return any(Polygon(o.vertices).covers(point) for o in mission.obstacles)
+
+
 def _sys_status(mav: mavlink.MAVLink, view: BusView, t_ms: int) -> list[Any]:
+    """Sensor bits of the drivers; GEOFENCE present and enabled while obstacles are in
+    force, healthy unless the boat is inside one; PREARM_CHECK healthy when an Arm command
+    would be taken (HOLD, no failsafe, every driver ok)."""
     health: Health | None = view.latest("health", Health)
     if health is None:
         return []
@@ -196,8 +233,70 @@ def _sys_status(mav: mavlink.MAVLink, view: BusView, t_ms: int) -> list[Any]:
             if driver.state == "ok":
                 healthy |= bit
         errors += driver.checksum_errors + driver.dropped_frames
+    breach = inside_fence(view)
+    if breach is not None:
+        present |= mavlink.MAV_SYS_STATUS_GEOFENCE
+        enabled |= mavlink.MAV_SYS_STATUS_GEOFENCE
+        healthy |= 0 if breach else mavlink.MAV_SYS_STATUS_GEOFENCE
+    mode: ModeState | None = view.latest("mode", ModeState)
+    present |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    enabled |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    if (mode is not None and mode.mode is Mode.HOLD and mode.failsafe is None
+            and all(d.connected and d.state == "ok" for d in health.drivers)):
+        healthy |= mavlink.MAV_SYS_STATUS_PREARM_CHECK
     return [mav.sys_status_encode(present, enabled, healthy, 0, 0, -1, -1, 0, 0,
                                   min(errors, 65535), min(health.loop_overruns, 65535), 0, 0)]
+
+
+def _position_valid(view: BusView) -> VehicleState | None:
+    """The state if positions are valid: an origin, a state, a positioning driver that is ok."""
+    state: VehicleState | None = view.latest("state", VehicleState)
+    health: Health | None = view.latest("health", Health)
+    if state is None or view.origin is None or health is None:
+        return None
+    ok = any("position" in d.name.lower() and d.connected and d.state == "ok"
+             for d in health.drivers)
+    return state if ok else None
+
+
+def _gps_raw(mav: mavlink.MAVLink, view: BusView, t_ms: int) -> list[Any]:
+    """The position fix as GPS_RAW_INT (a 3D fix while positions are valid; the satellite
+    count and DOPs are unknown, h_acc is the estimate's position sd)."""
+    state = _position_valid(view)
+    if state is None:
+        return []
+    assert view.origin is not None
+    x, y, _ = ned_pose(state.pose)
+    vx, vy, _ = ned_velocity(state.pose, state.nu)
+    lat, lon = view.origin.to_global(x, y)
+    cog = round(math.degrees(math.atan2(vy, vx)) * 100.0) % 36000
+    unknown = 65535
+    return [mav.gps_raw_int_encode(t_ms * 1000, mavlink.GPS_FIX_TYPE_3D_FIX, round(lat * 1e7),
+                                   round(lon * 1e7), 0, unknown, unknown,
+                                   round(math.hypot(vx, vy) * 100), cog, 255,
+                                   h_acc=min(round(state.position_std * 1000), 2**32 - 1))]
+
+
+def _home_position(mav: mavlink.MAVLink, view: BusView, t_ms: int) -> list[Any]:
+    home = view.home()
+    if home is None or view.origin is None:
+        return []
+    lat, lon = view.origin.to_global(*home)
+    return [mav.home_position_encode(round(lat * 1e7), round(lon * 1e7), 0, home[0], home[1],
+                                     0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_ms * 1000)]
+
+
+def _vfr_hud(mav: mavlink.MAVLink, view: BusView, t_ms: int) -> list[Any]:
+    """Speed over ground (for a boat in still water also its speed through the water),
+    compass heading and the thrust command in percent."""
+    state: VehicleState | None = view.latest("state", VehicleState)
+    if state is None:
+        return []
+    cmd: ActuatorCommand | None = view.latest("actuator", ActuatorCommand)
+    speed = math.hypot(state.nu[0], state.nu[1])
+    heading = round(math.degrees(ned_pose(state.pose)[2])) % 360
+    throttle = 0 if cmd is None else round(100 * max(-1.0, min(1.0, cmd.throttle)))
+    return [mav.vfr_hud_encode(speed, speed, heading, throttle, 0.0, 0.0)]
 
 
 def _servo_output(mav: mavlink.MAVLink, view: BusView, t_ms: int) -> list[Any]:
@@ -281,6 +380,9 @@ STREAMS: dict[int, Builder] = {
     mavlink.MAVLINK_MSG_ID_NAV_CONTROLLER_OUTPUT: _nav_controller,
     mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: _mission_current,
     mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT: _named_value_float,
+    mavlink.MAVLINK_MSG_ID_HOME_POSITION: _home_position,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: _gps_raw,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: _vfr_hud,
 }
 """Message id -> builder of every telemetry stream (HEARTBEAT is the link's own)."""
 
@@ -294,5 +396,8 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "NAV_CONTROLLER_OUTPUT": 5.0,
     "MISSION_CURRENT": 1.0,
     "NAMED_VALUE_FLOAT": 1.0,
+    "HOME_POSITION": 0.5,
+    "GPS_RAW_INT": 2.0,
+    "VFR_HUD": 4.0,
 }
 """Default stream rates by message name (configurable; SET_MESSAGE_INTERVAL changes them)."""

@@ -121,6 +121,8 @@ class Mission:
     goal_tolerance: float
     obstacles: tuple[Obstacle, ...] = ()
     source: str = ""
+    speed: float | None = None
+    """The nominal speed U to plan with (m/s; a MAVLink DO_CHANGE_SPEED), None: NOM_U's."""
 
 
 @dataclass(frozen=True)

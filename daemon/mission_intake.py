@@ -12,8 +12,8 @@ from __future__ import annotations
 from shapely.geometry import Point, Polygon
 
 from daemon.bus import Bus
-from daemon.messages import Mission
-from daemon.vehicle_commands import CommandChannel, Reply, SetMission
+from daemon.messages import Event, Mission, Severity
+from daemon.vehicle_commands import ClearMission, CommandChannel, Reply, SetMission
 
 
 class InvalidMissionError(ValueError):
@@ -52,4 +52,16 @@ async def submit_mission(bus: Bus, commands: CommandChannel, mission: Mission,
     reply = await commands.submit(SetMission(mission, mission.source), timeout)
     if reply.accepted:
         bus.topic("mission", Mission).publish(mission)
+    return reply
+
+
+async def clear_mission(bus: Bus, commands: CommandChannel, source: str,
+                        timeout: float = 2.0) -> Reply:
+    """Ask the daemon to forget the mission; if accepted, the ``mission`` topic has none
+    (AUTO is then refused: "no mission") and an event says who cleared it."""
+    reply = await commands.submit(ClearMission(source), timeout)
+    if reply.accepted:
+        bus.topic("mission", Mission).clear()
+        bus.topic("events", Event).publish(Event(bus.clock.now_ns(), Severity.INFO, source,
+                                                 "mission cleared"))
     return reply

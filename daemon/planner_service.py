@@ -142,12 +142,13 @@ tolerance leaves the other half for the path-following error."""
 
 
 def mission_scenario(base: Scenario, mission: Mission, model: VesselModel) -> Scenario:
-    """The planning problem: the base scenario's speeds with the mission's goal and
-    obstacles, the model in force, and PLANNING_TOLERANCE_SHARE of the goal tolerance."""
+    """The planning problem: the base scenario's speeds (the mission's nominal speed if it
+    has one) with the mission's goal and obstacles, the model in force, and
+    PLANNING_TOLERANCE_SHARE of the goal tolerance."""
     obstacles = tuple(Polygon(o.vertices) for o in mission.obstacles)
     return replace(base, vessel=model, goal=tuple(mission.goal),
                    goal_tolerance=PLANNING_TOLERANCE_SHARE * mission.goal_tolerance,
-                   obstacles=obstacles)
+                   obstacles=obstacles, U=base.U if mission.speed is None else mission.speed)
 
 
 class PlannerService:

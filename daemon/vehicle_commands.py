@@ -52,6 +52,13 @@ class SetMission:
 
 
 @dataclass(frozen=True)
+class ClearMission:
+    """Forget the mission (no goal: AUTO is refused until one is uploaded)."""
+
+    source: str = ""
+
+
+@dataclass(frozen=True)
 class StartMission:
     """Plan from the current state to the mission goal and execute (switching to AUTO)."""
 
@@ -78,7 +85,7 @@ class SetParameter:
     source: str = ""
 
 
-Command = Arm | SetMode | SetMission | StartMission | Replan | SetParameter
+Command = Arm | SetMode | SetMission | ClearMission | StartMission | Replan | SetParameter
 """Everything a ground station can ask of the daemon."""
 
 LONG_RUNNING: tuple[type, ...] = (StartMission, Replan)

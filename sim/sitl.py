@@ -200,9 +200,13 @@ class SitlTelemetry:
 
 
 def sitl_config(world: SitlWorld, scenario_path: Path, out: Path, *,
-                control_rate_hz: float = 10.0, extra: str = "") -> Path:
+                control_rate_hz: float = 10.0, extra: str = "",
+                signing_key_file: Path | None = None) -> Path:
     """Write the daemon's configuration for ``world`` into its work directory; its MAVLink
-    and zenoh links talk on loopback at ``world.telemetry``."""
+    and zenoh links talk on loopback at ``world.telemetry`` (signed with the key file's
+    key if one is given)."""
+    signing = ("" if signing_key_file is None
+               else f'signing_key_file = "{Path(signing_key_file).resolve()}"')
     a, b = world.baseline.positions
     tm = world.telemetry
     text = f"""# Written by usv sitl: the daemon's devices are the SITL twins.
@@ -240,6 +244,7 @@ log_dir = "{out / 'log'}"
 enabled = true
 url = "udpout:127.0.0.1:{tm.mavlink_port}"
 system_id = {tm.system_id}
+{signing}
 
 [mavlink.origin]
 lat_deg = {SITL_ORIGIN.lat_deg}
@@ -259,13 +264,15 @@ connect = {json.dumps(list(tm.connect))}
 @contextlib.asynccontextmanager
 async def sitl_daemon(scenario_path: Path, out: Path, *, speed: float, rate: float = 10.0,
                       seed: int = 0, extra: str = "", vehicle_id: str = "sitl",
-                      stop: asyncio.Event | None = None, zenoh_connect: tuple[str, ...] = ()
+                      stop: asyncio.Event | None = None, zenoh_connect: tuple[str, ...] = (),
+                      signing_key_file: Path | None = None
                       ) -> AsyncIterator[tuple[SitlWorld, Bus]]:
     """The world and the daemon (in this process, on its bus) running; both stopped and the
     ptys closed on exit. ``extra`` is appended to the daemon's config; ``vehicle_id`` is
     the zenoh vehicle id (and gives the MAVLink system id, :func:`mavlink_system_id`).
     ``stop`` is the daemon's stop event, which it also sets on SIGTERM and SIGINT (watch it
-    to end early). ``zenoh_connect``: endpoints its zenoh session connects to (a fleet's)."""
+    to end early). ``zenoh_connect``: endpoints its zenoh session connects to (a fleet's).
+    ``signing_key_file``: the MAVLink link signs with this key and drops unsigned input."""
     from daemon.app import declare_topics, run_daemon  # the daemon runs on the SITL's bus
     from daemon.config import load_config
 
@@ -278,7 +285,8 @@ async def sitl_daemon(scenario_path: Path, out: Path, *, speed: float, rate: flo
         world = SitlWorld(scenario, limits, Path(tmp), clock, seed=seed, vehicle_id=vehicle_id)
         world.telemetry = replace(world.telemetry, connect=tuple(zenoh_connect))
         config = load_config(sitl_config(world, scenario_path, Path(out).resolve(),
-                                         control_rate_hz=rate, extra=extra))
+                                         control_rate_hz=rate, extra=extra,
+                                         signing_key_file=signing_key_file))
         stop = stop or asyncio.Event()
         world_task = asyncio.create_task(world.run())
         daemon = asyncio.create_task(run_daemon(config, bus, stop))

@@ -1,5 +1,5 @@
-"""`usv sitl [SCENARIO] [--missions N] [--speed X] [--vehicle-id ID] [--idle S]`: the daemon
-flying missions in SITL.
+"""`usv sitl [SCENARIO] [--missions N] [--speed X] [--vehicle-id ID] [--idle S]
+[--signing PASSPHRASE]`: the daemon flying missions in SITL.
 
 Starts the SITL plant with its sensor and actuator twins on pseudo-terminals and a
 temporary sysfs PWM tree (``sim.sitl``), and the real daemon in this process on a config
@@ -33,6 +33,7 @@ import numpy as np
 from algorithms.model import PARAM_INDEX, PARAM_NAMES
 from algorithms.scenario import load_scenario
 from daemon.errors import UserError
+from daemon.mavlink_link import write_signing_key
 from sim.sitl import MissionSummary, fly, sitl_daemon, wait_for
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "eccbaw.toml"
@@ -64,6 +65,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--idle", type=float, default=0.0, metavar="S",
                    help="then stay in HOLD for S wall-clock seconds (default 0; 'inf': until "
                         "SIGTERM); with --missions 0, idle disarmed without flying")
+    p.add_argument("--signing", metavar="PASSPHRASE",
+                   help="sign MAVLink with the passphrase's key (MAVProxy: signing key "
+                        "PASSPHRASE); unsigned commands are then dropped")
     p.set_defaults(func=main)
 
 
@@ -124,19 +128,25 @@ def plot_mission(s: MissionSummary, scenario, path: Path) -> None:
 
 async def run_sitl(scenario_path: Path, missions: int, speed: float, rate: float, out: Path,
                    seed: int = 0, vehicle_id: str = "sitl", idle_s: float = 0.0,
-                   connect: tuple[str, ...] = ()) -> list[MissionSummary] | None:
+                   connect: tuple[str, ...] = (), signing: str | None = None
+                   ) -> list[MissionSummary] | None:
     """Fly the missions, then idle in HOLD for ``idle_s`` s; returns the missions' summaries,
     or None if SIGTERM/SIGINT stopped it before the missions ended."""
     loop = asyncio.get_running_loop()
     terminated = asyncio.Event()  # the daemon sets it on SIGTERM/SIGINT once it runs
     for sig in (signal.SIGTERM, signal.SIGINT):  # until then, this does
         loop.add_signal_handler(sig, terminated.set)
+    key_file = None
+    if signing is not None:
+        key_file = out / "state" / "mavlink-signing.key"
+        write_signing_key(key_file, signing)
     async with sitl_daemon(scenario_path, out, speed=speed, rate=rate, seed=seed,
-                           vehicle_id=vehicle_id, stop=terminated,
-                           zenoh_connect=connect) as (world, bus):
+                           vehicle_id=vehicle_id, stop=terminated, zenoh_connect=connect,
+                           signing_key_file=key_file) as (world, bus):
         tm = world.telemetry
+        signed = ", signed" if signing is not None else ""
         print(f"MAVLink: a ground station on udpin:127.0.0.1:{tm.mavlink_port} (system "
-              f"{tm.system_id}); zenoh: usv gcs --connect {tm.zenoh_endpoint} (vehicle "
+              f"{tm.system_id}{signed}); zenoh: usv gcs --connect {tm.zenoh_endpoint} (vehicle "
               f"{tm.vehicle_id})", flush=True)
         summaries: list[MissionSummary] | None = None
 
@@ -185,7 +195,7 @@ def main(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     summaries = asyncio.run(run_sitl(Path(args.scenario), args.missions, args.speed,
                                      args.rate, out, args.seed, args.vehicle_id, args.idle,
-                                     tuple(args.connect)))
+                                     tuple(args.connect), args.signing))
     if summaries is None:
         return 1
     out.mkdir(parents=True, exist_ok=True)

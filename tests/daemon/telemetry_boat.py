@@ -37,6 +37,7 @@ from daemon.messages import (
 from daemon.parameters import ParameterStore
 from daemon.vehicle_commands import (
     Arm,
+    ClearMission,
     CommandChannel,
     PendingCommand,
     Replan,
@@ -148,6 +149,9 @@ class Boat:
             case SetMission(mission=mission):
                 self.missions.append(mission)
                 self._event(f"mission to {mission.goal} from {mission.source}")
+                pending.accept()
+            case ClearMission():
+                self.missions.clear()
                 pending.accept()
             case StartMission() | Replan():
                 if not self.missions:
