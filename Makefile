@@ -13,6 +13,9 @@ $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[dev]'
+	# MAVProxy for the ground-station tests, without its GUI dependencies (~950 MB): it needs
+	# only pymavlink and pyserial, which the project already installs
+	$(BIN)/pip install --quiet --no-deps 'MAVProxy>=1.8,<1.9'
 	touch $(STAMP)
 
 demo: $(STAMP)

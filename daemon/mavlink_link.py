@@ -209,7 +209,7 @@ class MavlinkLink:
         self._t0_ns = bus.clock.now_ns()
         self._text_id = 0
         self._tasks: set[asyncio.Task[None]] = set()
-        self._answering: set[tuple[int, int, int]] = set()
+        self._answering: set[tuple[Any, ...]] = set()
         self._key = (None if config.signing_key_file is None
                      else load_signing_key(config.signing_key_file))
         self.conn: Any = None
@@ -421,9 +421,10 @@ class MavlinkLink:
 
     async def _submit(self, msg: Any, command: int, request: Any, progress: bool = True) -> None:
         """Hand ``request`` to the daemon and acknowledge its answer; a retransmission of a
-        command still being answered (same sender, same command) waits for that answer
-        instead of asking twice."""
-        key = (msg.get_srcSystem(), msg.get_srcComponent(), command)
+        command still being answered (same sender, command and parameters) waits for that
+        answer instead of asking twice."""
+        key = (msg.get_srcSystem(), msg.get_srcComponent(), command,
+               *(getattr(msg, f, None) for f in ("param1", "param2", "param3", "custom_mode")))
         if key in self._answering:
             return
         self._answering.add(key)

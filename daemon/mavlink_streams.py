@@ -288,14 +288,14 @@ def _home_position(mav: mavlink.MAVLink, view: BusView, t_ms: int) -> list[Any]:
 
 def _vfr_hud(mav: mavlink.MAVLink, view: BusView, t_ms: int) -> list[Any]:
     """Speed over ground (for a boat in still water also its speed through the water),
-    compass heading and the thrust command in percent."""
+    compass heading and the thrust command's magnitude in percent (VFR_HUD has no sign)."""
     state: VehicleState | None = view.latest("state", VehicleState)
     if state is None:
         return []
     cmd: ActuatorCommand | None = view.latest("actuator", ActuatorCommand)
     speed = math.hypot(state.nu[0], state.nu[1])
     heading = round(math.degrees(ned_pose(state.pose)[2])) % 360
-    throttle = 0 if cmd is None else round(100 * max(-1.0, min(1.0, cmd.throttle)))
+    throttle = 0 if cmd is None else round(100 * min(1.0, abs(cmd.throttle)))  # astern too
     return [mav.vfr_hud_encode(speed, speed, heading, throttle, 0.0, 0.0)]
 
 
