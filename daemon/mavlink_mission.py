@@ -70,8 +70,9 @@ INVALID_KIND_RESULT = {
     "goal": mavlink.MAV_MISSION_INVALID_PARAM5_X,
 }
 SPEED = next(spec for spec in PARAMETERS if spec.name == "NOM_U")
-CHARTED_MATCH_M = 1e-3
-"""Vertices this close are the same (a charted polygon sent back by a ground station)."""
+CHARTED_MATCH_M = 0.02
+"""Vertices this close are the same (a charted polygon sent back by a ground station:
+MISSION_ITEM_INT's 1e-7 deg is up to 1.1 cm)."""
 
 
 class Port(Protocol):

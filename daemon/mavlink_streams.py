@@ -110,11 +110,14 @@ def heartbeat_fields(mode: ModeState | None) -> tuple[int, int, int]:
 
 def statustext_chunks(mav: mavlink.MAVLink, severity: int, text: str,
                       text_id: int) -> list[Any]:
-    """STATUSTEXT messages for ``text``: one if it fits, else MAVLink 2 chunks sharing an id."""
+    """STATUSTEXT messages for ``text``: one if it fits, else MAVLink 2 chunks sharing an id
+    (the last one shorter than 50 bytes, empty if need be, as receivers wait for it)."""
     raw = text.encode("utf-8", "replace")[: STATUSTEXT_LEN * 8]
     if len(raw) <= STATUSTEXT_LEN:
         return [mav.statustext_encode(severity, raw)]
     pieces = [raw[k:k + STATUSTEXT_LEN] for k in range(0, len(raw), STATUSTEXT_LEN)]
+    if len(pieces[-1]) == STATUSTEXT_LEN:
+        pieces.append(b"")  # a receiver knows the text ended by a chunk shorter than 50
     return [mav.statustext_encode(severity, p, text_id, k) for k, p in enumerate(pieces)]
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 
 import pytest
@@ -9,6 +10,7 @@ from mavlink_gcs import Gcs, free_udp_port, vehicle
 from pymavlink.dialects.v20 import common as mavlink
 
 from daemon.bus import Bus
+from daemon.cli import main as usv
 from daemon.mavlink_link import MavlinkConfig, MavlinkLink, SigningKeyError, load_signing_key
 from daemon.parameters import ParameterStore
 from daemon.vehicle_commands import CommandChannel
@@ -72,3 +74,27 @@ def test_a_key_others_can_read_or_of_the_wrong_size_is_refused(tmp_path) -> None
         load_signing_key(_key_file(tmp_path, b"short"))
     hex_key = _key_file(tmp_path, os.urandom(32).hex().encode() + b"\n")
     assert len(load_signing_key(hex_key)) == 32
+
+
+@pytest.mark.asyncio
+async def test_usv_keygen_key_is_the_passphrase_sha256_a_ground_station_signs_with(
+        tmp_path, capsys) -> None:
+    key_file = tmp_path / "boat.key"
+    assert usv(["keygen", "--passphrase", "harbour-7", "--out", str(key_file)]) == 0
+    assert key_file.stat().st_mode & 0o077 == 0
+    assert load_signing_key(key_file) == hashlib.sha256(b"harbour-7").digest()  # MAVProxy's
+    assert usv(["keygen", "--passphrase", "other", "--out", str(key_file)]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert load_signing_key(key_file) == hashlib.sha256(b"harbour-7").digest()  # kept
+    port = free_udp_port()
+    config = MavlinkConfig(url=f"udpout:127.0.0.1:{port}", signing_key_file=key_file)
+    gcs = Gcs(port, key=hashlib.sha256(b"harbour-7").digest())
+    try:
+        async with vehicle(config) as (link, boat):
+            await gcs.recv("HEARTBEAT")
+            _arm(gcs)
+            ack = await gcs.recv("COMMAND_ACK")
+            assert ack.result == mavlink.MAV_RESULT_ACCEPTED and boat.mode.armed
+            assert link.counters.signature_refused == 0
+    finally:
+        gcs.close()
