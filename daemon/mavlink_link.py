@@ -118,7 +118,7 @@ class SigningKeyError(UserError):
 
 def key_from_passphrase(passphrase: str) -> bytes:
     """The 32-byte signing key of a passphrase: its SHA-256, the rule of MAVProxy's
-    ``signing key`` / ``signing setup`` and QGroundControl's signing passphrase."""
+    ``signing key`` / ``signing setup``."""
     return hashlib.sha256(passphrase.encode("utf-8")).digest()
 
 

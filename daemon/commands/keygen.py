@@ -1,9 +1,9 @@
 """`usv keygen --passphrase PASSPHRASE [--out FILE] [--force]`: the MAVLink signing key file.
 
-The key is the SHA-256 of the passphrase, the rule MAVProxy (``signing key PASSPHRASE``)
-and QGroundControl use, so the daemon (``[mavlink] signing_key_file``) and a ground
-station typing the same passphrase share a key. The file holds 64 hex digits and is
-readable by its owner only; an existing file is kept unless ``--force``.
+The key is the SHA-256 of the passphrase, MAVProxy's rule (``signing key PASSPHRASE``), so
+the daemon (``[mavlink] signing_key_file``) and a ground station typing the same
+passphrase share a key. The file holds 64 hex digits and is readable by its owner only;
+an existing file is kept unless ``--force``.
 """
 
 from __future__ import annotations
