@@ -47,7 +47,6 @@ from daemon.mission_intake import (
     clear_mission,
     submit_mission,
 )
-from daemon.parameters import PARAMETERS
 from daemon.vehicle_commands import CommandChannel
 
 log = logging.getLogger(__name__)
@@ -68,8 +67,8 @@ INVALID_KIND_RESULT = {
     "vertices": mavlink.MAV_MISSION_INVALID_PARAM1,
     "polygon": mavlink.MAV_MISSION_INVALID,
     "goal": mavlink.MAV_MISSION_INVALID_PARAM5_X,
+    "speed": mavlink.MAV_MISSION_INVALID_PARAM2,
 }
-SPEED = next(spec for spec in PARAMETERS if spec.name == "NOM_U")
 CHARTED_MATCH_M = 0.02
 """Vertices this close are the same (a charted polygon sent back by a ground station:
 MISSION_ITEM_INT's 1e-7 deg is up to 1.1 cm)."""
@@ -152,15 +151,7 @@ def _speed(item: Item) -> float | None:
         raise UploadRefusedError(mavlink.MAV_MISSION_INVALID_PARAM3,
                                  f"item {item.seq}: DO_CHANGE_SPEED throttle {item.param3:g} % "
                                  "unsupported; the planner sets thrust from the speed")
-    if item.param2 < 0:
-        return None
-    try:
-        return SPEED.check(item.param2)
-    except ValueError:
-        raise UploadRefusedError(
-            mavlink.MAV_MISSION_INVALID_PARAM2,
-            f"item {item.seq}: speed {item.param2:g} m/s outside the nominal speed's bounds "
-            f"[{SPEED.low:g}, {SPEED.high:g}] (NOM_U)") from None
+    return None if item.param2 < 0 else item.param2  # the bounds: check_mission
 
 
 def plan_of(items: list[Item], default_tolerance: float

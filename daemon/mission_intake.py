@@ -13,11 +13,15 @@ from shapely.geometry import Point, Polygon
 
 from daemon.bus import Bus
 from daemon.messages import Event, Mission, Severity
+from daemon.parameters import PARAMETERS
 from daemon.vehicle_commands import ClearMission, CommandChannel, Reply, SetMission
+
+NOMINAL_SPEED = next(spec for spec in PARAMETERS if spec.name == "NOM_U")
+"""A mission's own nominal speed has the bounds of the parameter it stands in for."""
 
 
 class InvalidMissionError(ValueError):
-    """A mission that cannot be flown; ``kind`` is "vertices", "polygon" or "goal"."""
+    """A mission that cannot be flown; ``kind`` is "vertices", "polygon", "goal" or "speed"."""
 
     def __init__(self, kind: str, reason: str) -> None:
         super().__init__(reason)
@@ -26,7 +30,13 @@ class InvalidMissionError(ValueError):
 
 def check_mission(mission: Mission) -> None:
     """Raise InvalidMissionError if an obstacle is not a simple polygon of >= 3 vertices, the
-    tolerance is not positive, or the goal lies inside an obstacle."""
+    tolerance is not positive, the goal lies inside an obstacle, or the speed is outside
+    NOM_U's bounds."""
+    speed = mission.speed
+    if speed is not None and not NOMINAL_SPEED.low <= speed <= NOMINAL_SPEED.high:
+        raise InvalidMissionError("speed", f"speed {speed:g} m/s outside the nominal speed's "
+                                  f"bounds [{NOMINAL_SPEED.low:g}, {NOMINAL_SPEED.high:g}] "
+                                  "(NOM_U)")
     if not mission.goal_tolerance > 0.0:
         raise InvalidMissionError("goal", f"goal tolerance {mission.goal_tolerance:g} m is not > 0")
     goal = Point(mission.goal)

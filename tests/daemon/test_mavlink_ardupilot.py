@@ -30,6 +30,7 @@ from daemon.messages import (
     Obstacle,
     VehicleState,
 )
+from daemon.mission_intake import InvalidMissionError, check_mission
 from daemon.planner_service import mission_scenario
 from daemon.vehicle_commands import StartMission
 
@@ -258,8 +259,11 @@ def test_sys_status_bits_gps_and_vfr_hud() -> None:
     assert (hud.groundspeed, hud.heading, hud.throttle) == (pytest.approx(0.5), 90, 50)
 
 
-def test_a_missions_speed_is_the_plans_nominal_speed() -> None:
+def test_a_missions_speed_is_the_plans_nominal_speed_within_nom_us_bounds() -> None:
     base = load_scenario("scenarios/eccbaw.toml")
     mission = Mission((4.5, -1.0), 0.3, (), speed=0.25)
     assert mission_scenario(base, mission, base.vessel).U == 0.25
     assert mission_scenario(base, Mission((4.5, -1.0), 0.3), base.vessel).U == base.U
+    for speed in (50.0, 0.0, math.nan):  # also what zenoh's cmd/mission could carry
+        with pytest.raises(InvalidMissionError, match="NOM_U"):
+            check_mission(Mission((4.5, -1.0), 0.3, (), speed=speed))
