@@ -117,19 +117,17 @@ class Shape:
 def _item(msg: Any, origin: Origin | None) -> Item:
     """Normalise MISSION_ITEM_INT / MISSION_ITEM into local NED metres, or UploadRefusedError."""
     is_int = msg.get_type() == "MISSION_ITEM_INT"
-    x = y = 0.0
-    if msg.command not in POSITIONAL:
-        pass
-    elif msg.frame in LOCAL_FRAMES:
+    x = y = 0.0  # DO_CHANGE_SPEED and other commands without a position
+    if msg.command in POSITIONAL and msg.frame in LOCAL_FRAMES:
         scale = 1e4 if is_int else 1.0
         x, y = msg.x / scale, msg.y / scale
-    elif msg.frame in GLOBAL_FRAMES:
+    elif msg.command in POSITIONAL and msg.frame in GLOBAL_FRAMES:
         if origin is None:
             raise UploadRefusedError(mavlink.MAV_MISSION_UNSUPPORTED_FRAME,
                           "global frame needs an origin; use MAV_FRAME_LOCAL_NED")
         scale = 1e7 if is_int else 1.0
         x, y = origin.to_local(msg.x / scale, msg.y / scale)
-    else:
+    elif msg.command in POSITIONAL:
         raise UploadRefusedError(mavlink.MAV_MISSION_UNSUPPORTED_FRAME,
                       f"frame {msg.frame} unsupported; use MAV_FRAME_LOCAL_NED")
     values = (msg.param1, msg.param2, x, y)
