@@ -391,12 +391,14 @@ class MissionProtocol:
             item.x / scale, item.y / scale, item.z, item.mission_type)
 
     def _say_fence_origin(self, items: list[Any]) -> None:
+        """Which fence items are the chart's (kept by a clear) and which were uploaded."""
         charted = sum(1 for i in items if i.param2 == 1.0)
-        if items:
+        n = len(items)
+        parts = [f"items 0-{charted - 1} charted (param2=1, kept by clear)" if charted else "",
+                 f"{charted}-{n - 1} uploaded" if n > charted else ""]
+        if n:
             self.port.say(mavlink.MAV_SEVERITY_INFO,
-                          f"Fence: items 0-{charted - 1} charted (param2=1, kept by clear), "
-                          f"{charted}-{len(items) - 1} uploaded" if charted else
-                          f"Fence: {len(items)} items, all uploaded")
+                          "Fence: " + ", ".join(p for p in parts if p))
 
     def _start_upload(self, sender: tuple[int, int], count: int, mission_type: int) -> None:
         if self._upload is not None and not self._upload.done():
