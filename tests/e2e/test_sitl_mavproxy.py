@@ -21,6 +21,7 @@ import pexpect
 import pytest
 
 from daemon.mavlink_link import MavlinkConfig, write_signing_key
+from daemon.messages import Mode
 from daemon.parameters import ParameterStore
 from drivers.rc import SwitchPosition
 from sim.sitl import SITL_ORIGIN, sitl_daemon, wait_for
@@ -146,7 +147,8 @@ async def test_mavproxy_with_signing_commands_the_real_daemon(tmp_path) -> None:
             await run(mp.type, "mode AUTO", "DO_SET_MODE: ACCEPTED", 60.0)
             await run(mp.seen, "Mode AUTO")  # the heartbeat may come before the ACK
             await run(mp.type, "mode HOLD", "DO_SET_MODE: ACCEPTED")
-            assert bus["mode"].latest.value.mode.value in ("HOLD", "AUTO")  # 1 period late
+            await wait_for(lambda: bus["mode"].latest.value.mode is Mode.HOLD, world.clock,
+                           5.0, "HOLD")
         finally:
             await run(mp.close)
             print(mp.transcript + mp.child.before)  # shown if the test fails
