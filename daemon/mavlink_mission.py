@@ -420,11 +420,14 @@ class MissionProtocol:
             self._refuse(sender, mission_type, mavlink.MAV_MISSION_UNSUPPORTED,
                          f"mission type {mission_type} unsupported")
             return
+        current = self._mission()
         reply = await clear_mission(self.bus, self.commands, "mavlink",
                                     self.config.command_timeout_s)
         if not reply.accepted:
             self._refuse(sender, mission_type, mavlink.MAV_MISSION_DENIED, reply.reason)
             return
+        if current is not None:  # the fence is another list: it waits for the next goal
+            self._fence_without_goal = self._split(current.obstacles)[1]
         self.port.say(mavlink.MAV_SEVERITY_INFO, "Mission cleared: no goal (AUTO refused until "
                       "one is uploaded)")
         self._ack(sender, mission_type, mavlink.MAV_MISSION_ACCEPTED)

@@ -211,10 +211,18 @@ async def test_the_charts_obstacles_stay_through_fence_uploads_and_clears() -> N
             resent = polygon(CHART.vertices) + polygon(EXTRA, 4)  # the download sent back
             assert await upload(gcs, resent, FENCE) == mavlink.MAV_MISSION_ACCEPTED
             assert len(latest(boat, "mission", Mission).obstacles) == 2  # not doubled
+            gcs.mav.mission_clear_all_send(1, 1, MISSION)  # the goal: the fence stays
+            assert (await gcs.recv("MISSION_ACK")).type == mavlink.MAV_MISSION_ACCEPTED
+            assert latest(boat, "mission", Mission) is None
+            assert len(await download(gcs, FENCE)) == 8
+            goal = item(gcs.mav, 0, mavlink.MAV_CMD_NAV_WAYPOINT, REL, (9.0, 0.0))
+            assert await upload(gcs, [goal]) == mavlink.MAV_MISSION_ACCEPTED
+            assert len(latest(boat, "mission", Mission).obstacles) == 2
             gcs.mav.mission_clear_all_send(1, 1, FENCE)
             assert (await gcs.recv("MISSION_ACK")).type == mavlink.MAV_MISSION_ACCEPTED
             mission = latest(boat, "mission", Mission)
-            assert mission.obstacles == (CHART,) and mission.goal == (9.0, 0.0)
+            assert mission.obstacles == (CHART,)
+            assert mission.goal == pytest.approx((9.0, 0.0), abs=0.01)
     finally:
         gcs.close()
 
