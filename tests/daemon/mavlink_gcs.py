@@ -13,6 +13,9 @@ from typing import Any
 os.environ["MAVLINK20"] = "1"
 
 from pymavlink import mavutil
+
+if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # imported before MAVLINK20 was set
+    mavutil.set_dialect(mavutil.current_dialect)
 from telemetry_boat import Boat
 
 from daemon.bus import Bus
