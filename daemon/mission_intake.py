@@ -25,14 +25,18 @@ from shapely.geometry import Point, Polygon
 
 from algorithms.scenario import Scenario
 from daemon.bus import Bus
-from daemon.messages import Mission, Obstacle
-from daemon.vehicle_commands import CommandChannel, Reply, SetMission
+from daemon.messages import Event, Mission, Obstacle, Severity
+from daemon.parameters import PARAMETERS
+from daemon.vehicle_commands import ClearMission, CommandChannel, Reply, SetMission
 from drivers.positioning import Baseline
+
+NOMINAL_SPEED = next(spec for spec in PARAMETERS if spec.name == "NOM_U")
+"""A mission's own nominal speed has the bounds of the parameter it stands in for."""
 
 
 class InvalidMissionError(ValueError):
-    """A mission that cannot be flown; ``kind`` is "vertices", "polygon", "goal" or "size"
-    (more than the limits allow)."""
+    """A mission that cannot be flown; ``kind`` is "vertices", "polygon", "goal", "speed" or
+    "size" (more than the limits allow)."""
 
     def __init__(self, kind: str, reason: str) -> None:
         super().__init__(reason)
@@ -81,8 +85,8 @@ def scenario_mission(scenario: Scenario) -> Mission:
 def check_mission(mission: Mission, limits: MissionLimits = MissionLimits()) -> None:
     """Raise InvalidMissionError if the mission exceeds ``limits`` (checked first, so the
     rest is bounded), its goal or an obstacle is outside the operating area, an obstacle is
-    not a simple polygon of >= 3 vertices, the tolerance is not positive, or the goal lies
-    inside an obstacle."""
+    not a simple polygon of >= 3 vertices, the tolerance is not positive, the goal lies
+    inside an obstacle, or the speed is outside NOM_U's bounds."""
     if len(mission.obstacles) > limits.max_obstacles:
         raise InvalidMissionError("size", f"{len(mission.obstacles)} obstacles refused: at "
                                   f"most {limits.max_obstacles} (intake.max_obstacles)")
@@ -90,6 +94,11 @@ def check_mission(mission: Mission, limits: MissionLimits = MissionLimits()) -> 
     if total > limits.max_vertices:
         raise InvalidMissionError("size", f"obstacles of {total} vertices refused: at most "
                                   f"{limits.max_vertices} in all (intake.max_vertices)")
+    speed = mission.speed
+    if speed is not None and not NOMINAL_SPEED.low <= speed <= NOMINAL_SPEED.high:
+        raise InvalidMissionError("speed", f"speed {speed:g} m/s outside the nominal speed's "
+                                  f"bounds [{NOMINAL_SPEED.low:g}, {NOMINAL_SPEED.high:g}] "
+                                  "(NOM_U)")
     if not mission.goal_tolerance > 0.0:
         raise InvalidMissionError("goal", f"goal tolerance {mission.goal_tolerance:g} m is not > 0")
     goal = Point(mission.goal)
@@ -135,4 +144,16 @@ async def submit_mission(bus: Bus, commands: CommandChannel, mission: Mission,
     reply = await commands.submit(SetMission(mission, mission.source), timeout)
     if reply.accepted:
         bus.topic("mission", Mission).publish(mission)
+    return reply
+
+
+async def clear_mission(bus: Bus, commands: CommandChannel, source: str,
+                        timeout: float = 2.0) -> Reply:
+    """Ask the daemon to forget the mission; if accepted, the ``mission`` topic has none
+    (AUTO is then refused: "no mission") and an event says who cleared it."""
+    reply = await commands.submit(ClearMission(source), timeout)
+    if reply.accepted:
+        bus.topic("mission", Mission).clear()
+        bus.topic("events", Event).publish(Event(bus.clock.now_ns(), Severity.INFO, source,
+                                                 "mission cleared"))
     return reply

@@ -1,5 +1,5 @@
-"""`usv sitl [SCENARIO] [--missions N] [--speed X] [--vehicle-id ID] [--idle S]`: the daemon
-flying missions in SITL.
+"""`usv sitl [SCENARIO] [--missions N] [--speed X] [--vehicle-id ID] [--idle S]
+[--signing PASSPHRASE]`: the daemon flying missions in SITL.
 
 Starts the SITL plant with its sensor and actuator twins on pseudo-terminals and a
 temporary sysfs PWM tree (``sim.sitl``), and the real daemon in this process on a config
@@ -40,6 +40,8 @@ from algorithms.scenario import Scenario, load_scenario
 from daemon.commands.learn import parameter_alpha
 from daemon.config import CONTROL_RATE_HZ
 from daemon.errors import UserError
+from daemon.mavlink_link import write_signing_key
+from daemon.mission_intake import InvalidMissionError, check_mission, scenario_mission
 from sim.sitl import MissionFailedError, MissionSummary, fly, sitl_daemon, wait_for
 
 if TYPE_CHECKING:
@@ -76,6 +78,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "SIGTERM); with --missions 0, idle disarmed without flying")
     p.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
                    help="serve the live view to Foxglove on ws://127.0.0.1:PORT (default 8765)")
+    p.add_argument("--signing", metavar="PASSPHRASE",
+                   help="sign MAVLink with the passphrase's key (MAVProxy: signing key "
+                        "PASSPHRASE); unsigned commands are then dropped")
     p.set_defaults(func=main)
 
 
@@ -146,24 +151,31 @@ def plot_mission(s: MissionSummary, scenario: Scenario, path: Path) -> Figure:
 async def run_sitl(scenario_path: Path, missions: int, speed: float, rate: float, out: Path,
                    seed: int = 0, vehicle_id: str = "sitl", idle_s: float = 0.0,
                    connect: tuple[str, ...] = (), foxglove_port: int | None = None,
+                   signing: str | None = None,
                    on_end: Callable[[MissionSummary], None] | None = None,
                    first_number: int = 1) -> list[MissionSummary] | None:
     """Fly the missions (numbered from ``first_number``, each handed to ``on_end`` as it
     ends), then idle in HOLD for ``idle_s`` s; returns the missions' summaries, or None if
     SIGTERM/SIGINT stopped it before the missions ended. ``foxglove_port``: serve the
-    Foxglove live view there."""
+    Foxglove live view there; ``signing``: the MAVLink signing passphrase."""
     loop = asyncio.get_running_loop()
     foxglove = ("" if foxglove_port is None else
                 f"\n[foxglove]\nenabled = true\nport = {foxglove_port}\n")
     terminated = asyncio.Event()  # the daemon sets it on SIGTERM/SIGINT once it runs
     for sig in (signal.SIGTERM, signal.SIGINT):  # until then, this does
         loop.add_signal_handler(sig, terminated.set)
+    key_file = None
+    if signing is not None:
+        key_file = out / "state" / "mavlink-signing.key"
+        write_signing_key(key_file, signing)
     async with sitl_daemon(scenario_path, out, speed=speed, rate=rate, seed=seed,
                            vehicle_id=vehicle_id, stop=terminated,
-                           zenoh_connect=connect, extra=foxglove) as (world, bus):
+                           zenoh_connect=connect, extra=foxglove,
+                           signing_key_file=key_file) as (world, bus):
         tm = world.telemetry
+        signed = ", signed" if signing is not None else ""
         print(f"MAVLink: a ground station on udpin:127.0.0.1:{tm.mavlink_port} (system "
-              f"{tm.system_id}); zenoh: usv gcs --connect {tm.zenoh_endpoint} (vehicle "
+              f"{tm.system_id}{signed}); zenoh: usv gcs --connect {tm.zenoh_endpoint} (vehicle "
               f"{tm.vehicle_id})", flush=True)
         if foxglove_port is not None:
             print(f"Foxglove: Open connection > Foxglove WebSocket > "
@@ -219,6 +231,10 @@ def main(args: argparse.Namespace) -> int:
     if scenario.actuator != "limited":
         raise UserError(f"{args.scenario}: actuator \"{scenario.actuator}\" cannot be flown in "
                         "SITL, whose thruster has the vessel's limits: remove the key")
+    try:  # the daemon would refuse it too, but naming its temporary config file
+        check_mission(scenario_mission(scenario))
+    except InvalidMissionError as exc:
+        raise UserError(f"{args.scenario}: {exc}") from None
     out = args.out
     if args.fresh:
         (out / "state" / "learned_model.json").unlink(missing_ok=True)
@@ -237,7 +253,7 @@ def main(args: argparse.Namespace) -> int:
             summaries = asyncio.run(run_sitl(
                 Path(args.scenario), args.missions, args.speed, args.rate, out, args.seed,
                 args.vehicle_id, args.idle, tuple(args.connect), foxglove_port=args.foxglove,
-                on_end=report, first_number=next_mission_number(out)))
+                signing=args.signing, on_end=report, first_number=next_mission_number(out)))
         except MissionFailedError as exc:
             raise UserError(f"{args.scenario}: {exc}") from None
     if summaries is None:

@@ -21,7 +21,6 @@ SPEED = "8"
 SCENARIO = """
 name = "{name}"
 vessel = "icebreaker"
-actuator = "ideal"
 start = [0.0, 0.0, 0.0]
 goal = [{goal}]
 goal_tolerance = 0.3
@@ -65,7 +64,7 @@ def test_a_killed_run_keeps_its_summaries_and_the_next_run_cleans_up_and_ends_on
     assert "mission 2:" not in text
     assert len(list(tmp.glob("usv-sitl-*"))) == 1  # what the kill left behind
 
-    scenario = _scenario(tmp_path, "goal_in_block", "2.4, 0.0", BLOCK)
+    scenario = _scenario(tmp_path, "goal_by_block", "1.5, 0.0", BLOCK)  # outside it, too near
     run2 = subprocess.run(
         [sys.executable, "-m", "daemon.cli", "sitl", str(scenario), "--speed", SPEED,
          "--out", str(out)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=150)
@@ -73,5 +72,5 @@ def test_a_killed_run_keeps_its_summaries_and_the_next_run_cleans_up_and_ends_on
     assert "Traceback" not in run2.stderr
     assert run2.stderr.strip().splitlines()[-1] == (
         f"usv sitl: error: {scenario}: mission 2: the planner failed: NoPlanError: no plan: "
-        "the goal (2.4, 0) is within half a hull width of an obstacle")
+        "the goal (1.5, 0) is within half a hull width of an obstacle")
     assert not list(tmp.glob("usv-sitl-*"))  # the stale one and its own
