@@ -1,5 +1,6 @@
 """`usv sitl` refuses, with one line naming the scenario and before anything starts or is
 deleted, what it cannot fly: the ideal actuator, a goal inside an obstacle."""
+
 from __future__ import annotations
 
 from pathlib import Path
