@@ -472,7 +472,7 @@ def parameter_covariance(state: ConvergenceState, problem: LearningProblem) -> P
 
 def sample_times(duration: float, interval: float) -> np.ndarray:
     """Start times tau of the learning samples of a maneuver: one every ``interval`` from its
-    start, a partial interval at its end dropped (as ``sim.learning_runs`` takes them)."""
+    start, a partial interval at its end dropped (as ``tools.learning_runs`` takes them)."""
     if duration < interval - 1e-9:
         return np.zeros(0)
     return np.arange(0.0, duration - interval + 1e-9, interval)

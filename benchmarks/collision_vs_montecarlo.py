@@ -23,10 +23,10 @@ from algorithms.obstacles import ObstacleMap
 from algorithms.plan_io import format_plan
 from algorithms.planner import PlanningProblem, plan
 from algorithms.scenario import load_scenario
-from daemon.progress import simulated
 from sim.collisions import clopper_pearson, hull_contact
 from sim.montecarlo import run_plan
 from sim.system2 import A2, W2, survival
+from tools.progress import simulated
 
 SCENARIOS = ["wall_backout", "islands_current", "narrow_passage", "channel_turn"]
 

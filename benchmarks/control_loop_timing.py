@@ -30,7 +30,7 @@ from mcap.reader import make_reader
 from algorithms.model import load_vessel
 from algorithms.scenario import load_scenario
 from drivers.rc import SwitchPosition
-from sim.sitl import ScaledClock, SitlWorld, sitl_config, vessel_ref
+from tools.sitl import ScaledClock, SitlWorld, sitl_config, vessel_ref
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "eccbaw.toml"
@@ -110,7 +110,7 @@ async def bench(seconds: float, rate: float, foxglove: bool = False) -> dict:
         task = asyncio.create_task(world.run())
         viewers = [asyncio.create_task(viewer(port, reads)) for reads in (True, False)
                    if foxglove]
-        proc = subprocess.Popen([sys.executable, "-m", "daemon.cli", "daemon", "--config",
+        proc = subprocess.Popen([sys.executable, "-m", "tools.cli", "daemon", "--config",
                                  str(config), "--log-level", "WARNING"], cwd=ROOT,
                                 env={**os.environ, "PYTHONPATH": str(ROOT)},
                                 stderr=subprocess.DEVNULL)

@@ -26,10 +26,10 @@ import numpy as np
 from algorithms.error_stats import plan_controllers
 from algorithms.plan_io import format_plan, read_plan_argument
 from algorithms.scenario import load_scenario
-from daemon.commands._shared import parse_learn, prior_of
-from daemon.commands.predict import plan_convergence
 from sim.convergence_runs import MeasuredConvergence, measure_convergence, sample_points
-from sim.learning_runs import sitl_learning_runs
+from tools.commands._shared import parse_learn, prior_of
+from tools.commands.predict import plan_convergence
+from tools.learning_runs import sitl_learning_runs
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = (
@@ -109,7 +109,7 @@ def run_case(title: str, scenario_name: str, plan_text: str, variances: dict[str
     print(f"correlated closer than inverse-Wishart at N <= 20: {n_closer} of {n_early} "
           f"-> {'PASS' if n_closer == n_early else 'FAIL'}")
     if png_dir is not None:
-        from daemon.convergence_plots import plot_convergence
+        from tools.plots.convergence_plots import plot_convergence
 
         path = png_dir / f"convergence_{title.replace(' ', '_').replace(',', '')}.png"
         full = MeasuredConvergence(*(np.full(pred.std.shape, np.nan) for _ in range(3)),

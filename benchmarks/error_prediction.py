@@ -28,10 +28,10 @@ from algorithms.error_stats import plan_controllers, predict
 from algorithms.plan_io import format_plan, parse_plan
 from algorithms.saturation import predicted_saturation
 from algorithms.scenario import load_scenario
-from daemon.progress import simulated
 from sim.montecarlo import run_plan
 from sim.plant import with_drag
 from sim.validation import COMPONENTS, compare
+from tools.progress import simulated
 
 CASES = [
     ("scenarios/eccbaw.toml", "eccbaw"),

@@ -40,7 +40,7 @@ from daemon.messages import Health, Mode
 from daemon.schemas import decode, encode
 from daemon.telemetry_messages import ArmRequest, CommandReply, ModeRequest
 from daemon.zenoh_link import session_config
-from sim.sitl_process import SitlProcess, sitl_processes
+from tools.sitl_process import SitlProcess, sitl_processes
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "eccbaw.toml"

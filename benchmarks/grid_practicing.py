@@ -28,7 +28,7 @@ from algorithms.grid2d.practicing import (
 )
 from algorithms.grid2d.prediction import predict_plan
 from algorithms.grid2d.search import distance_to_goal, plan_grid
-from daemon.grid_plots import plot_practicing_map
+from tools.plots.grid_plots import plot_practicing_map
 
 ROOT = Path(__file__).resolve().parents[1]
 WALL = ROOT / "scenarios" / "grid" / "wall.toml"

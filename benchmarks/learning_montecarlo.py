@@ -30,8 +30,8 @@ from algorithms.learning import a_priori, batch_update, free_mask
 from algorithms.maneuvers import build_plan, trim_library
 from algorithms.model import PARAM_INDEX, PARAM_NAMES, PlantTerms, load_vessel
 from algorithms.plan_io import parse_plan
-from daemon.progress import status
-from sim.learning_runs import sitl_learning_runs
+from tools.learning_runs import sitl_learning_runs
+from tools.progress import status
 
 PLAN = "ecaabaw"
 START, GOAL = np.zeros(3), (6.0, -1.0)

@@ -17,7 +17,7 @@ import argparse
 import numpy as np
 
 from algorithms.learning import information_update, posterior_factor
-from daemon.progress import bar
+from tools.progress import bar
 
 SCALINGS = (0.1, 1.0, 10.0)
 M, N, W = 2, 10, 1.0

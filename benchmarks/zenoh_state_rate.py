@@ -39,7 +39,7 @@ from daemon.flight_log import read_log
 from daemon.messages import VehicleState
 from daemon.schemas import decode
 from daemon.zenoh_link import session_config
-from sim.sitl_process import SitlProcess, sitl_processes
+from tools.sitl_process import SitlProcess, sitl_processes
 
 ROOT = Path(__file__).resolve().parents[1]
 BOAT = ROOT / "tests" / "daemon" / "telemetry_boat.py"

@@ -1,6 +1,6 @@
 """The learner on every Monte Carlo run: the measured spread of its estimates, sample by sample.
 
-Each run flies the plan on the true plant (``sim.learning_runs``) and the learner's own batch
+Each run flies the plan on the true plant (``tools.learning_runs``) and the learner's own batch
 update (``algorithms.learning.batch_update``, the regression the daemon's learner runs, here
 without its refusal guards, which would censor the spread being measured) takes the run's
 samples one at a time. Each run draws its a priori estimate from N(truth, P0): an estimate

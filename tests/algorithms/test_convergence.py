@@ -24,8 +24,8 @@ from algorithms.convergence import (
 from algorithms.error_stats import maneuver_dynamics, plan_controllers, predict, predict_leg
 from algorithms.plan_io import read_plan_argument
 from algorithms.scenario import load_scenario
-from daemon.cli import main
-from daemon.commands._shared import prior_of
+from tools.cli import main
+from tools.commands._shared import prior_of
 
 ROOT = Path(__file__).resolve().parents[2]
 FIG48 = str(ROOT / "scenarios" / "fig48_ebbbawaw.toml")

@@ -20,7 +20,7 @@ from algorithms.grid2d.practicing import (
 )
 from algorithms.grid2d.prediction import predict_plan
 from algorithms.grid2d.search import distance_to_goal, plan_grid
-from daemon.cli import main
+from tools.cli import main
 
 GRID = Path(__file__).resolve().parents[2] / "scenarios" / "grid"
 WALL, HALLWAY, OPEN = (load_grid_map(GRID / f"{n}.toml") for n in ("wall", "hallway", "open"))

@@ -9,9 +9,9 @@ import pytest
 
 from algorithms.model import ModelError, load_vessel
 from algorithms.scenario import ScenarioError, load_scenario
-from daemon.commands.learn import read_truth
 from daemon.config import ConfigError, load_config
 from daemon.errors import UserError
+from tools.commands.learn import read_truth
 
 ROOT = Path(__file__).resolve().parents[2]
 VESSEL = ROOT / "algorithms" / "vessels" / "icebreaker.toml"

@@ -19,11 +19,11 @@ from algorithms.model import PARAM_INDEX, load_vessel
 from algorithms.scenario import load_scenario
 from daemon.model_store import StoredModel, save_model
 from drivers.rc import SwitchPosition
-from sim.sitl import ScaledClock, SitlWorld, sitl_config, vessel_ref, wait_for
+from tools.sitl import ScaledClock, SitlWorld, sitl_config, vessel_ref, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "scenarios" / "eccbaw.toml"
-USV = [sys.executable, "-m", "daemon.cli"]
+USV = [sys.executable, "-m", "tools.cli"]
 
 
 class Notifications:

@@ -10,10 +10,10 @@ from mavlink_gcs import Gcs, free_udp_port, vehicle
 from pymavlink.dialects.v20 import common as mavlink
 
 from daemon.bus import Bus
-from daemon.cli import main as usv
 from daemon.mavlink_link import MavlinkConfig, MavlinkLink, SigningKeyError, load_signing_key
 from daemon.parameters import ParameterStore
 from daemon.vehicle_commands import CommandChannel
+from tools.cli import main as usv
 
 
 def _key_file(tmp_path, key: bytes, mode: int = 0o600):

@@ -20,7 +20,7 @@ from daemon.handoff import ManeuverData
 from daemon.messages import Mode, RcInput, Severity
 from daemon.modes import Health, ModeManager
 from drivers.rc import SwitchPosition
-from sim.sitl import arm, sitl_daemon, wait_for
+from tools.sitl import arm, sitl_daemon, wait_for
 
 SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "eccbaw.toml"
 SPEED = 4.0

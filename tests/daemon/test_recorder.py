@@ -20,7 +20,6 @@ from telemetry_boat import Boat
 
 from daemon.app import declare_topics
 from daemon.bus import Bus
-from daemon.cli import main as usv
 from daemon.foxglove_view import STANDARD_TOPICS
 from daemon.mavlink_streams import Origin
 from daemon.messages import (
@@ -35,6 +34,7 @@ from daemon.messages import (
 )
 from daemon.recorder import Recorder, RecorderConfig
 from daemon.vehicle_commands import Arm, CommandChannel, SetMission, StartMission
+from tools.cli import main as usv
 
 BOAT = Path(__file__).with_name("telemetry_boat.py")
 

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import zenoh
 
-from daemon.ground_station import Fleet
 from daemon.telemetry_messages import VehicleStatus
 from daemon.zenoh_link import session_config
+from tools.ground_station import Fleet
 
 ROOT = Path(__file__).resolve().parents[2]
 BOAT = ROOT / "tests" / "daemon" / "telemetry_boat.py"
@@ -22,7 +22,7 @@ IDS = [f"boat{k}" for k in range(10)]
 
 def _gcs(port: int, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "daemon.cli", "gcs", "--connect", f"tcp/127.0.0.1:{port}", *args],
+        [sys.executable, "-m", "tools.cli", "gcs", "--connect", f"tcp/127.0.0.1:{port}", *args],
         capture_output=True, text=True, timeout=60, cwd=ROOT)
 
 

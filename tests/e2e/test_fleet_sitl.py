@@ -17,10 +17,10 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from daemon.ground_station import Fleet
 from daemon.telemetry_messages import VehicleStatus
 from daemon.zenoh_link import session_config
-from sim.sitl_process import SitlProcess, sitl_processes
+from tools.ground_station import Fleet
+from tools.sitl_process import SitlProcess, sitl_processes
 
 ROOT = Path(__file__).resolve().parents[2]
 IDS = [f"usv{k:02d}" for k in range(1, 11)]
@@ -32,7 +32,7 @@ START_TIMEOUT_S = 90.0  # ten daemons starting at once on 2 shared cores
 
 def _gcs(endpoint: str, *args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "daemon.cli", "gcs", "--connect", endpoint, "--timeout", "5",
+        [sys.executable, "-m", "tools.cli", "gcs", "--connect", endpoint, "--timeout", "5",
          *args], capture_output=True, text=True, timeout=90, cwd=ROOT)
 
 

@@ -22,7 +22,7 @@ from foxglove_log import FOXGLOVE_SCHEMAS, message_class
 from daemon.foxglove_view import STANDARD_TOPICS
 from daemon.messages import TOPICS
 from daemon.schemas import schema_name
-from sim.sitl import SITL_ORIGIN
+from tools.sitl import SITL_ORIGIN
 
 ROOT = Path(__file__).resolve().parents[2]
 SUBPROTOCOL = "foxglove.sdk.v1"  # what foxglove-sdk 0.30's server accepts
@@ -69,7 +69,7 @@ async def _listen(url: str, seconds: float) -> tuple[dict[int, dict], dict[str, 
 def test_foxglove_client_receives_the_live_topics(tmp_path) -> None:
     port = _free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "daemon.cli", "sitl", "--missions", "0", "--idle", "inf",
+        [sys.executable, "-m", "tools.cli", "sitl", "--missions", "0", "--idle", "inf",
          "--foxglove", str(port), "--out", str(tmp_path / "out")],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:

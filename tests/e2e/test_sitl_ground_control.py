@@ -17,12 +17,12 @@ import pytest
 import zenoh
 from pymavlink.dialects.v20 import common as mavlink
 
-from daemon.ground_station import send_command
 from daemon.messages import Mode
 from daemon.telemetry_messages import ModeRequest
 from daemon.zenoh_link import session_config
 from drivers.rc import SwitchPosition
-from sim.sitl import sitl_daemon, wait_for
+from tools.ground_station import send_command
+from tools.sitl import sitl_daemon, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "scenarios" / "eccbaw.toml"

@@ -46,7 +46,7 @@ def test_a_killed_run_keeps_its_summaries_and_the_next_run_cleans_up_and_ends_on
     ahead = _scenario(tmp_path, "ahead", "1.5, 0.0")
     with open(printed, "wb") as f:
         run1 = subprocess.Popen(
-            [sys.executable, "-m", "daemon.cli", "sitl", str(ahead),
+            [sys.executable, "-m", "tools.cli", "sitl", str(ahead),
              "--missions", "2", "--speed", SPEED, "--out", str(out)], cwd=ROOT, env=env,
             stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
     try:
@@ -66,7 +66,7 @@ def test_a_killed_run_keeps_its_summaries_and_the_next_run_cleans_up_and_ends_on
 
     scenario = _scenario(tmp_path, "goal_by_block", "1.5, 0.0", BLOCK)  # outside it, too near
     run2 = subprocess.run(
-        [sys.executable, "-m", "daemon.cli", "sitl", str(scenario), "--speed", SPEED,
+        [sys.executable, "-m", "tools.cli", "sitl", str(scenario), "--speed", SPEED,
          "--out", str(out)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=150)
     assert run2.returncode == 2, run2.stdout + run2.stderr
     assert "Traceback" not in run2.stderr

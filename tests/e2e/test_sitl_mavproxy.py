@@ -24,7 +24,7 @@ from daemon.mavlink_link import MavlinkConfig, write_signing_key
 from daemon.messages import Mode
 from daemon.parameters import ParameterStore
 from drivers.rc import SwitchPosition
-from sim.sitl import SITL_ORIGIN, sitl_daemon, wait_for
+from tools.sitl import SITL_ORIGIN, sitl_daemon, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "scenarios" / "eccbaw.toml"

@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from drivers.rc import SwitchPosition
-from sim.sitl import SITL_ORIGIN, sitl_daemon, wait_for
+from tools.sitl import SITL_ORIGIN, sitl_daemon, wait_for
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "scenarios" / "eccbaw.toml"

@@ -11,7 +11,7 @@ from pathlib import Path
 from foxglove_log import read_checked
 
 from daemon.foxglove_view import STANDARD_TOPICS
-from sim.sitl import SITL_ORIGIN
+from tools.sitl import SITL_ORIGIN
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_sitl_mission_reaches_the_goal(tmp_path):
     out = tmp_path / "out"
     result = subprocess.run(
-        [sys.executable, "-m", "daemon.cli", "sitl", "--missions", "1", "--speed", "4",
+        [sys.executable, "-m", "tools.cli", "sitl", "--missions", "1", "--speed", "4",
          "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "reached the goal" in result.stdout

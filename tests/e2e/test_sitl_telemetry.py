@@ -12,11 +12,11 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from daemon.cli import main as usv
 from daemon.messages import VehicleState
 from daemon.schemas import decode
 from daemon.zenoh_link import session_config
-from sim.sitl import fly, sitl_daemon
+from tools.cli import main as usv
+from tools.sitl import fly, sitl_daemon
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "scenarios" / "eccbaw.toml"

@@ -13,8 +13,8 @@ import pytest
 from algorithms.model import PARAM_INDEX
 from algorithms.plan_io import parse_plan
 from algorithms.scenario import load_scenario
-from daemon.cli import main as usv
-from daemon.commands.learn import fly_missions, parse_changes
+from tools.cli import main as usv
+from tools.commands.learn import fly_missions, parse_changes
 
 SCENARIO = """
 name = "passage"

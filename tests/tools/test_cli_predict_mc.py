@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from daemon.cli import main
+from tools.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
 ECCBAW = str(ROOT / "scenarios" / "eccbaw.toml")

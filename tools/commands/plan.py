@@ -8,10 +8,10 @@ from pathlib import Path
 from algorithms.plan_io import format_plan, format_probability, plan_to_json
 from algorithms.planner import MAX_ITERATIONS, PlanningProblem, plan, warm_up
 from algorithms.scenario import load_scenario
-from daemon.commands._shared import write_json
-from daemon.commands.predict import prediction_json
 from daemon.errors import UserError
-from daemon.progress import status
+from tools.commands._shared import write_json
+from tools.commands.predict import prediction_json
+from tools.progress import status
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
             prediction=prediction_json(result.prediction)))
         print(f"wrote {args.json}")
     if args.png:
-        from daemon.plan_plots import plot_plan_result
+        from tools.plots.plan_plots import plot_plan_result
 
         plot_plan_result(args.png, scenario, result)
         print(f"wrote {args.png}")

@@ -10,7 +10,11 @@ from algorithms.error_stats import plan_controllers, predict
 from algorithms.maneuvers import Plan
 from algorithms.plan_io import format_plan, plan_to_json
 from algorithms.scenario import Scenario
-from daemon.commands._shared import (
+from daemon.errors import UserError
+from sim.convergence_runs import MeasuredConvergence, measure_convergence, sample_points
+from sim.montecarlo import run_plan
+from sim.validation import COMPONENTS, compare
+from tools.commands._shared import (
     add_scenario_and_plan,
     check_learning_rate,
     check_positive,
@@ -19,19 +23,15 @@ from daemon.commands._shared import (
     prior_of,
     write_json,
 )
-from daemon.commands.predict import (
+from tools.commands.predict import (
     add_learn_arguments,
     convergence_json,
     convergence_table,
     plan_convergence,
     prediction_json,
 )
-from daemon.errors import UserError
-from daemon.progress import simulated
-from sim.convergence_runs import MeasuredConvergence, measure_convergence, sample_points
-from sim.learning_runs import PLANT_DT, sitl_learning_runs
-from sim.montecarlo import run_plan
-from sim.validation import COMPONENTS, compare
+from tools.learning_runs import PLANT_DT, sitl_learning_runs
+from tools.progress import simulated
 
 ALONG_NOTE = (
     "         (a known limit, see the README: the along-track sd is about 1 cm and "
@@ -69,7 +69,7 @@ def learning_monte_carlo(args: argparse.Namespace, scenario: Scenario, plan: Pla
             "seed": args.seed, "predicted": convergence_json(conv),
             "measured": measured_json(measured)})
     if args.png:
-        from daemon.convergence_plots import plot_convergence
+        from tools.plots.convergence_plots import plot_convergence
 
         plot_convergence(args.png, conv, f"{scenario.name}: {format_plan(plan)}, "
                          f"{args.runs} Monte Carlo runs of the learner", measured)
@@ -141,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
             "slew_limited_fraction": mc.slew_limited_fraction,
         })
     if args.png:
-        from daemon.plots import plot_prediction
+        from tools.plots.plots import plot_prediction
 
         title = f"{scenario.name}: {format_plan(plan)}, {args.runs} Monte Carlo runs"
         plot_prediction(args.png, scenario, plan, pred, title, mc=mc)

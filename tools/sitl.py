@@ -41,7 +41,6 @@ from algorithms.scenario import Scenario, load_scenario
 from daemon.bus import Bus
 from daemon.mavlink_streams import Origin
 from daemon.messages import MissionResult, ModelMessage, PlanMessage
-from daemon.progress import status
 from drivers.actuators import ActuatorCalibration
 from drivers.positioning import Baseline
 from drivers.rc import RcConfig, SwitchPosition
@@ -50,6 +49,7 @@ from sim.twins.actuators import PwmSysfsTwin
 from sim.twins.compass import CompassTruth, CompassTwin
 from sim.twins.positioning import PositioningTwin
 from sim.twins.rc import SbusTwin
+from tools.progress import status
 
 PLANT_DT = 0.02
 COMPASS_HZ = 8.0

@@ -34,7 +34,7 @@ class SitlProcess:
         self._terminated = False
         with open(self.output, "wb") as out:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "daemon.cli", "sitl", *args], cwd=ROOT,
+                [sys.executable, "-m", "tools.cli", "sitl", *args], cwd=ROOT,
                 stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                 start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from daemon.cli import main
+from tools.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
 

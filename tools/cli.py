@@ -1,4 +1,4 @@
-"""The `usv` command: one subcommand per module in `daemon.commands`.
+"""The `usv` command: one subcommand per module in `tools.commands`.
 
 Each command module exposes ``register(subparsers)``, which adds its parser and sets
 ``func`` to a callable taking the parsed arguments and returning an exit code. Errors the
@@ -15,8 +15,8 @@ import pkgutil
 import sys
 from collections.abc import Sequence
 
-from daemon import commands
 from daemon.errors import USER_ERRORS
+from tools import commands
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -28,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
         if info.name.startswith("_"):
             continue
-        importlib.import_module(f"daemon.commands.{info.name}").register(sub)
+        importlib.import_module(f"tools.commands.{info.name}").register(sub)
     return parser
 
 

@@ -20,7 +20,7 @@ def on_a_terminal(*args: str) -> str:
     """What `usv ARGS` writes to a pseudo-terminal (stdout and stderr both on it)."""
     master, slave = os.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 120, 0, 0))  # 120 columns
-    proc = subprocess.Popen([sys.executable, "-m", "daemon.cli", *args], cwd=ROOT, env=ENV,
+    proc = subprocess.Popen([sys.executable, "-m", "tools.cli", *args], cwd=ROOT, env=ENV,
                             stdin=subprocess.DEVNULL, stdout=slave, stderr=slave)
     os.close(slave)
     chunks = []
@@ -40,7 +40,7 @@ def on_a_terminal(*args: str) -> str:
 
 
 def in_a_pipe(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "daemon.cli", *args], cwd=ROOT, env=ENV,
+    return subprocess.run([sys.executable, "-m", "tools.cli", *args], cwd=ROOT, env=ENV,
                           capture_output=True, text=True, timeout=120, check=True)
 
 

@@ -14,15 +14,15 @@ from algorithms.error_stats import plan_controllers, predict
 from algorithms.plan_io import read_plan_argument
 from algorithms.planner import PlanningProblem, plan
 from algorithms.scenario import load_scenario
-from daemon.commands.learn import fly_missions, plot_missions
-from daemon.commands.sitl import plot_mission
 from daemon.flight_log import FlightLog
-from daemon.flight_log_plot import plot_log
 from daemon.messages import MissionResult, PlanMessage
-from daemon.plan_plots import plot_plan_result
-from daemon.plots import plot_prediction
 from sim.montecarlo import run_plan
-from sim.sitl import MissionSummary
+from tools.commands.learn import fly_missions, plot_missions
+from tools.commands.sitl import plot_mission
+from tools.plots.flight_log_plot import plot_log
+from tools.plots.plan_plots import plot_plan_result
+from tools.plots.plots import plot_prediction
+from tools.sitl import MissionSummary
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = load_scenario(ROOT / "scenarios" / "eccbaw.toml")

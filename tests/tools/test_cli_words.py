@@ -15,11 +15,11 @@ import pytest
 
 from algorithms.model import PARAM_INDEX, PARAM_NAMES
 from algorithms.plan_io import format_probability
-from daemon.cli import main
-from daemon.commands.sitl import next_mission_number, summary_lines
 from daemon.messages import MissionResult, ModelMessage, PlanMessage
 from daemon.planner_service import exit_description
-from sim.sitl import MissionSummary, remove_stale_workdirs, sitl_workdir
+from tools.cli import main
+from tools.commands.sitl import next_mission_number, summary_lines
+from tools.sitl import MissionSummary, remove_stale_workdirs, sitl_workdir
 
 ROOT = Path(__file__).resolve().parents[2]
 ECCBAW = str(ROOT / "scenarios" / "eccbaw.toml")

@@ -48,10 +48,10 @@ from algorithms.model import PARAM_INDEX, PARAM_NAMES, ModelError, VesselModel
 from algorithms.plan_io import read_plan_argument
 from algorithms.scenario import Scenario, ScenarioError, load_scenario
 from algorithms.toml_file import check_keys, read_toml
-from daemon.commands._shared import check_learning_rate, parse_learn, prior_of
 from daemon.errors import UserError
-from daemon.progress import bar
-from sim.learning_runs import PLANT_DT, sitl_learning_runs
+from tools.commands._shared import check_learning_rate, parse_learn, prior_of
+from tools.learning_runs import PLANT_DT, sitl_learning_runs
+from tools.progress import bar
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -234,7 +234,7 @@ def plot_missions(records: list[MissionRecord], path: Path) -> Figure:
     Figure."""
     from matplotlib.figure import Figure
 
-    from daemon.plots import MEASURED, PREDICTED, outside_legend, save
+    from tools.plots.plots import MEASURED, PREDICTED, outside_legend, save
 
     names = [n for n in PARAM_NAMES if records[0].prior.free[PARAM_INDEX[n]]]
     fig = Figure(figsize=(9, 1.5 + 3.0 * len(names)))

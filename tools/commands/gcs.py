@@ -16,12 +16,12 @@ import time
 import zenoh
 
 from algorithms.scenario import load_scenario
-from daemon.commands._shared import check_positive
 from daemon.errors import UserError
-from daemon.ground_station import Fleet, mission_from_scenario, render, send_command
 from daemon.messages import Mode
 from daemon.telemetry_messages import ArmRequest, ModeRequest
 from daemon.zenoh_link import session_config
+from tools.commands._shared import check_positive
+from tools.ground_station import Fleet, mission_from_scenario, render, send_command
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 REFRESH_S = 0.5

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from daemon.cli import main
+from tools.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
 NARROW = str(ROOT / "scenarios" / "narrow_passage.toml")

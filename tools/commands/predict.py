@@ -22,7 +22,7 @@ from algorithms.maneuvers import Plan
 from algorithms.plan_io import format_plan, plan_to_json
 from algorithms.saturation import predicted_saturation
 from algorithms.scenario import Scenario
-from daemon.commands._shared import (
+from tools.commands._shared import (
     add_scenario_and_plan,
     check_learning_rate,
     check_positive,
@@ -150,12 +150,12 @@ def run(args: argparse.Namespace) -> int:
             out["convergence"] = convergence_json(conv)
         write_json(args.json, out)
     if args.png and conv is not None:
-        from daemon.convergence_plots import plot_convergence
+        from tools.plots.convergence_plots import plot_convergence
 
         plot_convergence(args.png, conv, f"{scenario.name}: {format_plan(plan)}")
         print(f"wrote {args.png}")
     elif args.png:
-        from daemon.plots import plot_prediction
+        from tools.plots.plots import plot_prediction
 
         plot_prediction(args.png, scenario, plan, pred, f"{scenario.name}: {format_plan(plan)}")
         print(f"wrote {args.png}")

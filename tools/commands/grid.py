@@ -12,8 +12,8 @@ from algorithms.grid2d.flight import FlightResult, fly
 from algorithms.grid2d.grid_map import GridMap, load_grid_map
 from algorithms.grid2d.prediction import PlanPrediction, predict_plan
 from algorithms.grid2d.search import MAX_ITERATIONS, SearchResult, distance_to_goal, plan_grid
-from daemon.commands._shared import write_json
 from daemon.errors import UserError
+from tools.commands._shared import write_json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -113,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
         write_json(args.json, result_json(grid, pred, search, flights))
         print(f"wrote {args.json}")
     if args.png:
-        from daemon.grid_plots import plot_grid_plan
+        from tools.plots.grid_plots import plot_grid_plan
 
         title = (f"{grid.name}: {pred.plan}, predicted Phit {100 * pred.final.phit:.1f}%"
                  + ("" if flights is None else f", measured {100 * flights.rate:.1f}% "

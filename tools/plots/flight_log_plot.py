@@ -1,5 +1,5 @@
 """A flight log as a PNG: obstacles, goal, planned mean path with its one-sigma cross-track
-envelope, and the track the vessel actually drove (``daemon.plots.plot_flown_mission``,
+envelope, and the track the vessel actually drove (``tools.plots.plots.plot_flown_mission``,
 the figure `usv sitl` draws of each mission)."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from matplotlib.figure import Figure
 
 from algorithms.plan_io import format_probability
 from daemon.flight_log import FlightLog, outcome
-from daemon.plots import plot_flown_mission
+from tools.plots.plots import plot_flown_mission
 
 
 def plot_log(log: FlightLog, out: Path) -> Figure:

@@ -10,7 +10,15 @@ from matplotlib.figure import Figure
 from algorithms.plan_io import format_plan, format_probability
 from algorithms.planner import PlanResult
 from algorithms.scenario import Scenario
-from daemon.plots import TREE, WAYPOINT, draw_group, draw_plan, draw_prediction, finish_map, save
+from tools.plots.plots import (
+    TREE,
+    WAYPOINT,
+    draw_group,
+    draw_plan,
+    draw_prediction,
+    finish_map,
+    save,
+)
 
 
 def plot_plan_result(path: Path, scenario: Scenario, result: PlanResult) -> Figure:

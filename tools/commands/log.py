@@ -45,7 +45,7 @@ def run_summary(args: argparse.Namespace) -> int:
 
 def run_plot(args: argparse.Namespace) -> int:
     """Write the PNG."""
-    from daemon.flight_log_plot import plot_log
+    from tools.plots.flight_log_plot import plot_log
 
     plot_log(read_log(args.file), args.out)
     print(f"wrote {args.out}")

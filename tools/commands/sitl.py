@@ -2,7 +2,7 @@
 [--signing PASSPHRASE]`: the daemon flying missions in SITL.
 
 Starts the SITL plant with its sensor and actuator twins on pseudo-terminals and a
-temporary sysfs PWM tree (``sim.sitl``), and the real daemon in this process on a config
+temporary sysfs PWM tree (``tools.sitl``), and the real daemon in this process on a config
 written for those devices: its drivers read and write the twins' real byte streams. It
 arms with the RC stick gesture, selects AUTO with the RC switch, lets the daemon plan,
 fly and learn, and prints a summary per mission. The daemon's model, its log (MCAP) and
@@ -37,12 +37,12 @@ import numpy as np
 from algorithms.model import PARAM_INDEX, PARAM_NAMES
 from algorithms.plan_io import format_probability
 from algorithms.scenario import Scenario, load_scenario
-from daemon.commands.learn import parameter_alpha
 from daemon.config import CONTROL_RATE_HZ
 from daemon.errors import UserError
 from daemon.mavlink_link import write_signing_key
 from daemon.mission_intake import InvalidMissionError, check_mission, scenario_mission
-from sim.sitl import MissionFailedError, MissionSummary, fly, sitl_daemon, wait_for
+from tools.commands.learn import parameter_alpha
+from tools.sitl import MissionFailedError, MissionSummary, fly, sitl_daemon, wait_for
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -128,7 +128,7 @@ def next_mission_number(out: Path) -> int:
 def plot_mission(s: MissionSummary, scenario: Scenario, path: Path) -> Figure:
     """The true track, the planned mean path with its one-sigma cross-track envelope, the
     obstacles and the goal of one mission, its outcome in the title (PNG); the Figure."""
-    from daemon.plots import plot_flown_mission
+    from tools.plots.plots import plot_flown_mission
 
     if s.result is None:
         outcome = "no result"

@@ -1,1 +1,0 @@
-"""Subcommands of `usv`; each module has ``register(subparsers)`` (see ``daemon.cli``)."""

@@ -1,0 +1,1 @@
+"""Above the vehicle: the usv CLI, SITL orchestration, plots and offline harnesses."""

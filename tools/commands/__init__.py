@@ -1,0 +1,1 @@
+"""Subcommands of `usv`; each module has ``register(subparsers)`` (see ``tools.cli``)."""

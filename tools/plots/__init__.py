@@ -1,0 +1,1 @@
+"""Plots the CLI writes (matplotlib, headless)."""
