@@ -50,7 +50,13 @@ from numba import njit
 from scipy.linalg import cho_factor, cho_solve
 
 from algorithms.control import Controller
-from algorithms.error_stats import HEADING, ErrorPrediction, ManeuverDynamics, termination_map
+from algorithms.error_stats import (
+    HEADING,
+    ErrorPrediction,
+    ManeuverDynamics,
+    covariance_propagator,
+    termination_map,
+)
 from algorithms.learning import CHANNEL_MASK, LearningData, noise_variance, regressors
 from algorithms.maneuvers import Maneuver, Plan
 from algorithms.model import N_PARAMS, PARAM_NAMES, VesselModel
@@ -201,15 +207,18 @@ def propagate(state: ConvergenceState, F: np.ndarray) -> ConvergenceState:
 def add_sample(
     state: ConvergenceState, C: np.ndarray, mean: np.ndarray, cov: np.ndarray
 ) -> ConvergenceState:
-    """One more sample xi = mean + C e with e ~ N(0, cov) (s x s), correlated with the past
-    samples through the running sums (already propagated to this sample's time).
+    """One more sample xi = mean + C e with e ~ N(0, cov) (s x s) the error at the sample's
+    time, correlated with the past samples through the running sums (already propagated to
+    this sample's time).
 
     E[R] gains cov(xi) + mean mean^T (4.50); cov(R_ij, R_kl) gains the sample's own fourth
     moments and, twice (symmetrised), its covariance with every earlier sample by Isserlis'
     theorem with V_nm = C F Sigma_m C_m^T (4.46) (``_add``).
     """
+    C, mean, cov = (np.ascontiguousarray(x, dtype=float) for x in (C, mean, cov))
     moment, cov4, G, H = (x.copy() for x in (state.moment, state.cov4, state.G, state.H))
-    _add(moment, cov4, G, H, *(np.ascontiguousarray(x, dtype=float) for x in (C, mean, cov)))
+    X = cov @ C.T
+    _add(moment, cov4, G, H, C, mean, C @ X, np.eye(cov.shape[0]), X)
     return ConvergenceState(state.n + 1, _frozen(moment), _frozen(cov4), _frozen(G),
                             _frozen(H))
 
@@ -233,40 +242,36 @@ def _propagate(G: np.ndarray, H: np.ndarray, F: np.ndarray) -> None:
                     T[row, c] += f * G[src, c]
                 for c in range(d):
                     Hn[row, c] += f * H[src, c]
-    for r in range(n):
-        for be in range(s):
-            for l in range(d):  # noqa: E741
-                total = 0.0
-                for b in range(s):
-                    total += F[be, b] * T[r, b * d + l]
-                G[r, be * d + l] = total
+    for r in range(n):  # G stays symmetric: the upper triangle, mirrored
+        for c in range(r, n):
+            be, l = c // d, c % d  # noqa: E741
+            total = 0.0
+            for b in range(s):
+                total += F[be, b] * T[r, b * d + l]
+            G[r, c] = total
+            G[c, r] = total
     H[:] = Hn
 
 
 @njit(cache=True)
-def _add(moment: np.ndarray, cov4: np.ndarray, G: np.ndarray, H: np.ndarray, C: np.ndarray,
-         mean: np.ndarray, cov: np.ndarray) -> None:
-    """``add_sample`` in place: Q[i,k,j,l] = sum_m V_ik V_jl and h[j,l,k] = sum_m V_jl
-    mean_m,k from the running sums, then the fourth moments of Isserlis' theorem."""
-    d, s = C.shape
-    X = np.zeros((s, d))  # cov C^T
-    for al in range(s):
-        for k in range(d):
-            for be in range(s):
-                X[al, k] += cov[al, be] * C[k, be]
-    M = np.zeros((d, d))  # E[xi xi^T]
+def _add(moment: np.ndarray, cov4: np.ndarray, G: np.ndarray, H: np.ndarray, Cx: np.ndarray,
+         mean: np.ndarray, own: np.ndarray, F: np.ndarray, Y: np.ndarray) -> None:
+    """One sample in place. Its covariance with an earlier sample m is V_nm = Cx P_m, where
+    the running sums hold P_m = cov(e_now, xi_m): Q[i,k,j,l] = sum_m V_ik V_jl and
+    h[j,l,k] = sum_m V_jl mean_m,k, then the fourth moments of Isserlis' theorem with the
+    sample's own covariance ``own``. Then the sums pass through F (e_now -> e_next) and gain
+    this sample's P = Y = cov(e_next, xi)."""
+    d, s = Cx.shape
+    M = own.copy()  # E[xi xi^T]
     for i in range(d):
         for k in range(d):
-            total = mean[i] * mean[k]
-            for al in range(s):
-                total += C[i, al] * X[al, k]
-            M[i, k] = total
-    # CG[(i,k), (be,l)] = sum_al C[i, al] G[(al,k), (be,l)]
+            M[i, k] += mean[i] * mean[k]
+    # CG[(i,k), (be,l)] = sum_al Cx[i, al] G[(al,k), (be,l)]
     n = s * d
     CG = np.zeros((d * d, n))
     for i in range(d):
         for al in range(s):
-            c = C[i, al]
+            c = Cx[i, al]
             if c == 0.0:
                 continue
             for k in range(d):
@@ -276,7 +281,7 @@ def _add(moment: np.ndarray, cov4: np.ndarray, G: np.ndarray, H: np.ndarray, C: 
     h = np.zeros((d, d, d))
     for j in range(d):
         for be in range(s):
-            c = C[j, be]
+            c = Cx[j, be]
             if c == 0.0:
                 continue
             for i in range(d):
@@ -286,32 +291,47 @@ def _add(moment: np.ndarray, cov4: np.ndarray, G: np.ndarray, H: np.ndarray, C: 
             for l in range(d):  # noqa: E741
                 for k in range(d):
                     h[j, l, k] += c * H[be * d + l, k]
-    L = np.empty((d, d, d, d))
+    # cov(R_ij, R_kl) is symmetric in i-j, k-l and (ij)-(kl): each distinct element once
     for i in range(d):
-        for j in range(d):
-            for k in range(d):
-                for l in range(d):  # noqa: E741
-                    L[i, j, k, l] = (Q[i, k, j, l] + Q[i, l, j, k]
-                                     + mean[i] * (h[j, l, k] + h[j, k, l])
-                                     + mean[j] * (h[i, l, k] + h[i, k, l]))
-    for i in range(d):
-        for j in range(d):
-            for k in range(d):
-                for l in range(d):  # noqa: E741
-                    own = (M[i, k] * M[j, l] + M[i, l] * M[j, k]
-                           - 2.0 * mean[i] * mean[j] * mean[k] * mean[l])
-                    cov4[i, j, k, l] += own + L[i, j, k, l] + L[k, l, i, j]
+        for j in range(i, d):
+            for k in range(i, d):
+                for l in range(k if k > i else j, d):  # noqa: E741
+                    own4 = (M[i, k] * M[j, l] + M[i, l] * M[j, k]
+                            - 2.0 * mean[i] * mean[j] * mean[k] * mean[l])
+                    cross = (Q[i, k, j, l] + Q[i, l, j, k]
+                             + mean[i] * (h[j, l, k] + h[j, k, l])
+                             + mean[j] * (h[i, l, k] + h[i, k, l])
+                             + Q[k, i, l, j] + Q[k, j, l, i]
+                             + mean[k] * (h[l, j, i] + h[l, i, j])
+                             + mean[l] * (h[k, j, i] + h[k, i, j]))
+                    x = own4 + cross
+                    cov4[i, j, k, l] += x
+                    if j != i:
+                        cov4[j, i, k, l] += x
+                    if l != k:
+                        cov4[i, j, l, k] += x
+                        if j != i:
+                            cov4[j, i, l, k] += x
+                    if (k, l) != (i, j):
+                        cov4[k, l, i, j] += x
+                        if l != k:
+                            cov4[l, k, i, j] += x
+                        if j != i:
+                            cov4[k, l, j, i] += x
+                            if l != k:
+                                cov4[l, k, j, i] += x
     for i in range(d):
         for k in range(d):
             moment[i, k] += M[i, k]
+    _propagate(G, H, F)
     for al in range(s):
         for k in range(d):
-            x = X[al, k]
+            y = Y[al, k]
             for c in range(d):
-                H[al * d + k, c] += x * mean[c]
+                H[al * d + k, c] += y * mean[c]
             for be in range(s):
                 for l in range(d):  # noqa: E741
-                    G[al * d + k, be * d + l] += x * X[be, l]
+                    G[al * d + k, be * d + l] += y * Y[be, l]
 
 
 # ------------------------------------------------------------------------- E[R^-1] (4.3.8)
@@ -464,7 +484,7 @@ def parameter_covariance(state: ConvergenceState, problem: LearningProblem) -> P
     cov, cov_iw, mean_inv = _covariances(
         state.moment, state.cov4, problem.channel, problem.column, problem.info_prior,
         problem.P0, state.n, problem.block_size)
-    return ParameterPrediction(state.n, _frozen(cov), _frozen(cov_iw), _frozen(mean_inv))
+    return ParameterPrediction(state.n, _readonly(cov), _readonly(cov_iw), _readonly(mean_inv))
 
 
 # ------------------------------------------------------------------ the vessel's maneuvers
@@ -524,44 +544,75 @@ def _interpolate(tau: np.ndarray, x: np.ndarray, at: float) -> np.ndarray:
 
 
 @njit(cache=True)
+def _mul(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A @ B for the small matrices here, without BLAS's per-call overhead."""
+    out = np.zeros((A.shape[0], B.shape[1]))
+    for i in range(A.shape[0]):
+        for k in range(A.shape[1]):
+            a = A[i, k]
+            if a != 0.0:
+                for j in range(B.shape[1]):
+                    out[i, j] += a * B[k, j]
+    return out
+
+
+@njit(cache=True)
 def _leg(moment: np.ndarray, cov4: np.ndarray, G: np.ndarray, H: np.ndarray,
          xi_map: np.ndarray, K: np.ndarray, nu_r: np.ndarray, tau_ff: np.ndarray, psi0: float,
-         mids: np.ndarray, tau: np.ndarray, mean: np.ndarray, cov: np.ndarray,
-         F_first: np.ndarray, F_step: np.ndarray, F_end: np.ndarray, keep: bool
-         ) -> tuple[np.ndarray, ...]:
-    """``advance_leg``: the sums after the leg (new arrays), and after each sample if
-    ``keep``."""
+         interval: float, n: int, tau: np.ndarray, mean: np.ndarray, cov: np.ndarray,
+         trans: np.ndarray, keep: bool) -> tuple[np.ndarray, ...]:
+    """``advance_leg``: the sums after the leg's n samples (new arrays), and after each
+    sample if ``keep``. ``trans`` stacks the maneuver's Fbar, Qbar, Phi, Qhbar and F_end
+    (``_transitions``)."""
     moment, cov4, G, H = moment.copy(), cov4.copy(), G.copy(), H.copy()
-    n = len(mids) if keep else 0
-    s_moment, s_cov4 = np.empty((n, *moment.shape)), np.empty((n, *cov4.shape))
-    s_G, s_H = np.empty((n, *G.shape)), np.empty((n, *H.shape))
-    for i in range(len(mids)):
-        _propagate(G, H, F_first if i == 0 else F_step)
-        e = _interpolate(tau, mean, mids[i])
-        S = _interpolate(tau, cov, mids[i])
-        C, xi = _statistics(xi_map, K, nu_r, tau_ff, psi0 + nu_r[2] * mids[i], e, S)
-        _add(moment, cov4, G, H, C, xi, S)
+    Fbar, Qbar, Phi, Qhbar, F_end = trans[0], trans[1], trans[2], trans[3], trans[4]
+    FbarT = Fbar.T.copy()
+    kept = n if keep else 0
+    s_moment, s_cov4 = np.empty((kept, *moment.shape)), np.empty((kept, *cov4.shape))
+    s_G, s_H = np.empty((kept, *G.shape)), np.empty((kept, *H.shape))
+    for i in range(n):
+        t = i * interval
+        S0 = _interpolate(tau, cov, t)
+        SF = _mul(S0, FbarT)
+        S_mean = _mul(Fbar, SF) + Qbar  # cov of the interval's mean error
+        Z = _mul(Phi, SF) + Qhbar  # cov(e at the interval's end, its mean)
+        C, xi = _statistics(xi_map, K, nu_r, tau_ff, psi0 + nu_r[2] * (t + 0.5 * interval),
+                            _interpolate(tau, mean, t + 0.5 * interval), S_mean)
+        CT = C.T.copy()
+        _add(moment, cov4, G, H, _mul(C, Fbar), xi, _mul(C, _mul(S_mean, CT)), Phi,
+             _mul(Z, CT))
         if keep:
             s_moment[i], s_cov4[i], s_G[i], s_H[i] = moment, cov4, G, H
     _propagate(G, H, F_end)
     return moment, cov4, G, H, s_moment, s_cov4, s_G, s_H
 
 
-def _transitions(dyn: ManeuverDynamics, m: Maneuver, interval: float, n: int
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """e^{A0 h} to the first sample's middle, between samples, and from the last sample's
-    middle through the termination map (3.6.6) to the maneuver's end, kept in the
-    maneuver's cache."""
-    key = ("convergence", m.letter, round(interval, 12), n, round(m.duration, 12))
+def _transitions(dyn: ManeuverDynamics, m: Maneuver, interval: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The ends of the maneuver's sample intervals, and what a learning sample's interval
+    mean needs of the closed loop (3.61), stacked (5, 6, 6), kept in the maneuver's cache.
+    Over an interval h from e_0 the error is e(s) = Phi(s) e_0 + w(s), so its interval mean
+    is Fbar e_0 + wbar with Fbar = 1/h int_0^h Phi(s) ds; Qbar = cov(wbar) and Qhbar =
+    cov(w(h), wbar) come from the covariance propagator of the error augmented with its
+    integral; Phi = e^{A0 h}; F_end carries the error from the last sample's end through the
+    termination map (3.6.6) to the maneuver's end."""
+    key = ("convergence", m.letter, interval, m.duration)
     out = dyn.cache.get(key)
     if out is None:
-        def e(h: float) -> np.ndarray:
-            return dyn.cached_integrator(h)[0] if h > 0.0 else np.eye(N_ERROR)
-
-        tail = e(m.duration - (n - 0.5) * interval if n else m.duration)
+        n = len(sample_times(m.duration, interval))
+        A = np.zeros((2 * N_ERROR, 2 * N_ERROR))
+        A[:N_ERROR, :N_ERROR] = dyn.A0
+        A[N_ERROR:, :N_ERROR] = np.eye(N_ERROR)
+        W = np.zeros_like(A)
+        W[:N_ERROR, :N_ERROR] = dyn.W
+        Phi_a, Q_a = covariance_propagator(A, W, interval)
+        e, x = slice(0, N_ERROR), slice(N_ERROR, 2 * N_ERROR)
+        tail = m.duration - n * interval
+        F_end = dyn.cached_integrator(tail)[0] if tail > 0.0 else np.eye(N_ERROR)
         T = termination_map(m.letter, m.nu_r)
-        out = tuple(np.ascontiguousarray(x) for x in (
-            e(0.5 * interval), e(interval), tail if T is None else T @ tail))
+        out = (_readonly(interval * np.arange(1.0, n + 1)), np.ascontiguousarray(np.stack([
+            Phi_a[x, e] / interval, Q_a[x, x] / interval**2, Phi_a[e, e], Q_a[e, x] / interval,
+            F_end if T is None else T @ F_end])))
         dyn.cache[key] = out
     return out
 
@@ -597,25 +648,26 @@ def advance_leg(
     """The prediction through one maneuver, from the state at its start.
 
     ``tau``, ``mean``, ``cov`` are the maneuver's predicted error samples (Algorithm 5, tau from
-    0, before its termination criterion). Each learning sample's statistics are those at the
-    middle of its interval (its regressors are interval means), interpolated linearly between
-    the prediction's samples; the thesis sums at the prediction's own samples by the
-    trapezoidal rule, which ties the learning rate to the prediction's step. Between samples
-    the running sums pass through e^{A0 h}, at the end through the termination map (3.6.6).
+    0, before its termination criterion). A learning sample's regressors are means over its
+    interval (``sim.learning_runs``, the daemon's learner), so its statistics are those of
+    the interval's mean error, exact from the error's covariance at the interval's start
+    (``_transitions``); the mean error and the heading are taken at the interval's middle,
+    interpolated linearly between the prediction's samples. The thesis sums point
+    statistics at the prediction's own samples by the trapezoidal rule, which ties the
+    learning rate to the prediction's step and overstates the regressors' spread.
     Compiled (``_leg``); ``keep_samples`` also returns the state after every sample.
     """
     interval = problem.interval
-    starts = sample_times(m.duration, interval)
-    n = len(starts)
+    ends, trans = _transitions(dyn, m, interval)
+    n = len(ends)
     out = _leg(state.moment, state.cov4, state.G, state.H, problem.xi_map, ctrl.K, m.nu_r,
-               ctrl.tau_ff, float(m.start[2]), starts + 0.5 * interval,
-               np.ascontiguousarray(tau, dtype=float), np.ascontiguousarray(mean, dtype=float),
-               np.ascontiguousarray(cov, dtype=float), *_transitions(dyn, m, interval, n),
-               keep_samples)
+               ctrl.tau_ff, float(m.start[2]), interval, n, np.ascontiguousarray(tau, dtype=float),
+               np.ascontiguousarray(mean, dtype=float), np.ascontiguousarray(cov, dtype=float),
+               trans, keep_samples)
     states = tuple(ConvergenceState(state.n + i + 1, *(_readonly(x[i]) for x in out[4:]))
                    for i in range(len(out[4])))
     end = ConvergenceState(state.n + n, *(_readonly(x) for x in out[:4]))
-    return LegConvergence(starts + interval, states, end)
+    return LegConvergence(ends, states, end)
 
 
 @dataclass(frozen=True)
