@@ -21,6 +21,9 @@ e0(t_n) = F e0(t_m) + noise with F = e^{A0 (t_n - t_m)} (and the termination map
 a maneuver's end), so cov(phi_n, phi_m) = C_n F Sigma0_m C_m^T: (4.46)'s a^{i-j} Sigma_j with
 the exact filter of the closed loop, where (4.101)-(4.103) approximate it in phi space by a
 pseudo-inverse (INDEX.md: surge 0.9635 against a true one-step correlation of 0.880).
+The learner's regressors are interval means, so a sample's e0 is the mean error over its
+interval: Fbar e0(start) + noise, whose covariance with the past goes through Fbar
+(``advance_leg``).
 
 cov(R_a, R_b) (4.56)-(4.57). For Gaussian data the fourth moments are exact (Isserlis):
 cov(phi_n,i phi_n,j, phi_m,k phi_m,l) = [(V + M) (x) (V + M) - M (x) M](I + P) with
