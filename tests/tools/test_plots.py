@@ -119,3 +119,14 @@ def test_usv_learn_labels_the_estimate_its_band_and_the_truth(tmp_path):
                                 {"b3": 0.05}, missions=1))
     (labels,) = legends(plot_missions(records, tmp_path / "learn.png"))
     assert labels == {"estimate", "estimate +- 1 sd", "truth", "mission start"}
+
+
+def test_usv_predict_learn_labels_both_predictions_and_the_maneuver_ends(tmp_path):
+    from tools.commands.predict import plan_convergence
+    from tools.plots.convergence_plots import plot_convergence
+
+    letter, items, start = read_plan_argument("eccbaw")
+    plan_ = SCENARIO.plan(letter, items, start)
+    conv = plan_convergence(SCENARIO, plan_, "a11=0.1,b3=0.04", 1.0, 0.1)
+    panels = legends(plot_convergence(tmp_path / "conv.png", conv, "eccbaw"))
+    assert panels == [{"correlated prediction", "inverse Wishart", "maneuver end"}] * 2
