@@ -346,14 +346,41 @@ class MissionSummary:
     """The true (t, X, Y, psi) from the switch to AUTO to the end of this mission."""
 
 
+class HarnessTimeoutError(TimeoutError):
+    """The harness waited in vain for the daemon (the message names what for)."""
+
+
 async def wait_for(condition, clock: ScaledClock, timeout_s: float, what: str) -> None:
-    """Poll ``condition`` until true; TimeoutError naming ``what`` after ``timeout_s`` of
-    simulated time."""
+    """Poll ``condition`` until true; HarnessTimeoutError naming ``what`` after
+    ``timeout_s`` of simulated time."""
     deadline = clock.now_ns() + timeout_s * 1e9
     while not condition():
         if clock.now_ns() > deadline:
-            raise TimeoutError(f"SITL: timed out after {timeout_s:g} s waiting for {what}")
+            raise HarnessTimeoutError(f"SITL: timed out after {timeout_s:g} s waiting for {what}")
         await asyncio.sleep(0.01)
+
+
+CARRY_TOLERANCE = (0.3, 0.1)
+"""How close (m, rad) the state estimate must come to the true pose after a carry."""
+
+
+def estimate_agrees(world: SitlWorld, bus: Bus) -> bool:
+    """The control-rate state estimate is within CARRY_TOLERANCE of the plant's true pose."""
+    pose = np.array(bus["state"].latest.value.pose)
+    true = world.state.eta[0]
+    turned = float(wrap_angle(pose[2] - true[2]))
+    return bool(np.hypot(*(pose[:2] - true[:2])) < CARRY_TOLERANCE[0]
+                and abs(turned) < CARRY_TOLERANCE[1])
+
+
+async def carry_to_start(world: SitlWorld, bus: Bus, timeout_s: float = 30.0) -> None:
+    """Put the vessel back at the start, as the crew carries it, and wait until the estimator
+    has found it there. Set down at rest, the vessel drifts and turns under the process
+    noise while the estimator re-initialises (about 3 s of rejected fixes), so the estimate
+    is compared with where the vessel is, not with the start it has left meanwhile."""
+    world.teleport(world.scenario.start)
+    await wait_for(lambda: estimate_agrees(world, bus), world.clock, timeout_s,
+                   "the estimate of the vessel carried back to the start")
 
 
 async def arm(world: SitlWorld, bus: Bus) -> None:
@@ -399,15 +426,7 @@ async def fly(world: SitlWorld, bus: Bus, missions: int,
     summaries = []
     for k in range(first_number, first_number + missions):
         if k > first_number:
-            world.teleport(world.scenario.start)
-            start = np.asarray(world.scenario.start, dtype=float)
-
-            def back(start=start) -> bool:
-                pose = np.array(bus["state"].latest.value.pose)
-                turned = float(wrap_angle(pose[2] - start[2]))
-                return bool(np.hypot(*(pose[:2] - start[:2])) < 0.3 and abs(turned) < 0.1)
-
-            await wait_for(back, clock, 30.0, "the estimate back at the start")
+            await carry_to_start(world, bus)
         first = len(world.track)
         results = bus["mission_result"].subscribe(4)
         failures = bus["plan_failure"].subscribe(4)
@@ -425,7 +444,8 @@ async def fly(world: SitlWorld, bus: Bus, missions: int,
             world.rc.set(switch=SwitchPosition.LOW)
             raise MissionFailedError(k, f"the planner failed: {ended[1].result().value.reason}")
         if not done:
-            raise TimeoutError(f"SITL: mission {k} did not end within {MISSION_TIMEOUT_S:g} s")
+            raise HarnessTimeoutError(
+                f"SITL: mission {k} did not end within {MISSION_TIMEOUT_S:g} s")
         result = ended[0].result().value
         plan_item = plans.get_nowait()
         plan = plan_item.value if plan_item else None

@@ -39,7 +39,14 @@ from algorithms.scenario import Scenario, load_scenario
 from daemon.commands.learn import parameter_alpha
 from daemon.config import CONTROL_RATE_HZ
 from daemon.errors import UserError
-from sim.sitl import MissionFailedError, MissionSummary, fly, sitl_daemon, wait_for
+from sim.sitl import (
+    HarnessTimeoutError,
+    MissionFailedError,
+    MissionSummary,
+    fly,
+    sitl_daemon,
+    wait_for,
+)
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -224,7 +231,7 @@ def main(args: argparse.Namespace) -> int:
                 Path(args.scenario), args.missions, args.speed, args.rate, out, args.seed,
                 args.vehicle_id, args.idle, tuple(args.connect), report,
                 next_mission_number(out)))
-        except MissionFailedError as exc:
+        except (MissionFailedError, HarnessTimeoutError) as exc:  # the summaries are printed
             raise UserError(f"{args.scenario}: {exc}") from None
     if summaries is None:
         return 1
