@@ -17,6 +17,8 @@ def test_sitl_mission_reaches_the_goal(tmp_path):
          "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "reached the goal" in result.stdout
+    printed = result.stdout + result.stderr
+    assert printed.count("re-initialised") == 0, printed  # a healthy mission (#18 item 8)
     assert "learned    b3 = " in result.stdout
     assert (out / "mission1.png").stat().st_size > 10_000
     model = json.loads((out / "state" / "learned_model.json").read_text())
