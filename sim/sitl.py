@@ -117,22 +117,24 @@ class SitlWorld:
         self.state = PlantState.at(1, scenario.start)
         self.calibration = ActuatorCalibration.from_limits(limits)
         self.baseline = scenario_baseline(scenario)
-        self.compass = CompassTwin(lambda: CompassTruth(float(self.state.eta[0, 2])),
+        self.compass = CompassTwin(lambda: CompassTruth(float(self.pose_now()[2])),
                                    heading_noise_deg=HEADING_NOISE_DEG,
                                    link_path=self.workdir / "compass", seed=seed + 1)
         self.positioning = PositioningTwin(
-            lambda: (float(self.state.eta[0, 0]), float(self.state.eta[0, 1])),
+            lambda: (float(self.pose_now()[0]), float(self.pose_now()[1])),
             baseline=self.baseline, range_noise_m=RANGE_NOISE_M, drop_probability=0.03,
             link_path=self.workdir / "positioning", seed=seed + 2)
         self.rc_config = RcConfig()
         self.rc = SbusTwin(self.workdir / "rc", self.rc_config)
         self.pwm = PwmSysfsTwin(self.workdir / "pwm", self.calibration)
         self.t = 0.0
+        self._start_ns = clock.now_ns()
         self.track: list[tuple[float, float, float, float]] = []
         self.telemetry = SitlTelemetry.free(vehicle_id)
 
     async def run(self) -> None:
         """Step the plant and run the twins until cancelled."""
+        self._start_ns = self.clock.now_ns()
         async with asyncio.TaskGroup() as group:
             for twin in (self.compass, self.positioning, self.rc, self.pwm):
                 group.create_task(twin.run())
@@ -151,17 +153,26 @@ class SitlWorld:
         thrust = inputs.throttle * float(self.truth.limits.thrust_max)
         return applied_force(np.array([thrust]), np.array([inputs.azimuth_rad]))
 
+    def advance(self) -> None:
+        """Step the plant up to the clock's time now."""
+        now = (self.clock.now_ns() - self._start_ns) / 1e9
+        while self.t + PLANT_DT <= now:
+            self.plant.step(self.state, self.force())
+            self.t += PLANT_DT
+
+    def pose_now(self) -> np.ndarray:
+        """The true pose at the clock's time now, as the sensors see it: the plant is
+        advanced first, so a late event loop never hands the twins an old pose (it lagged
+        the clock by up to 3.7 s at load 10 on 2 cores, and the fixes of that old truth,
+        stamped now, were rejected)."""
+        self.advance()
+        return self.state.eta[0]
+
     async def _step(self) -> None:
-        start_ns = self.clock.now_ns()
         while True:
             self.compass.rate_hz = COMPASS_HZ * self.clock.speed  # the start-up sp=8 resets it
             self.positioning.rate_hz = POSITIONING_HZ * self.clock.speed
-            now = (self.clock.now_ns() - start_ns) / 1e9
-            steps = 0
-            while self.t + PLANT_DT <= now and steps < 50:
-                self.plant.step(self.state, self.force())
-                self.t += PLANT_DT
-                steps += 1
+            self.advance()
             self.track.append((self.t, *map(float, self.state.eta[0])))
             await self.clock.sleep(PLANT_DT * 2)
 
