@@ -5,7 +5,8 @@ topic) with the thrust the output driver actually applied as the input: each act
 output moves the filter to its time stamp and sets the force from then on, so the input
 is piecewise constant exactly as sent. Each measurement is predicted to and fused at its
 own stamp. After ``RESET_AFTER`` consecutive fixes rejected by the gate (the vessel was
-carried, or the filter diverged) the position is re-initialised from the fix; after as many
+carried, or the filter diverged) the position is re-initialised from the fix, the velocity
+kept with its uncertainty widened to the vessel's envelope (``RESET_NU_SD``); after as many
 rejected compass headings (the vessel was turned), the heading from the compass.
 
 The result of every fused measurement is published on ``estimate`` (about 9.65 Hz with
@@ -44,6 +45,11 @@ from daemon.messages import (
 )
 
 RESET_AFTER = 5
+RESET_NU_SD = (0.3, 0.3, np.deg2rad(20.0))
+"""Standard deviations (m/s, m/s, rad/s) added to the velocity's on a position reset: the
+fixes that contradicted the position say nothing of the velocity, which may be anything in
+the vessel's envelope (a reset to zero velocity with 5 cm/s confidence, under way at
+0.2 m/s, made every following fix look wrong again: a cascade of re-initialisations)."""
 
 
 class EstimatorTask:
@@ -137,10 +143,10 @@ class EstimatorTask:
         est = self.estimate
         assert est is not None
         x = est.x.copy()
-        x[:2], x[3:] = xy, 0.0
+        x[:2] = xy
         P = np.diag(np.diag(est.P)).copy()
         P[:2, :2] = cov
-        P[3:, 3:] = np.eye(3) * 0.05**2
+        P[3:, 3:] += np.diag(np.square(RESET_NU_SD))
         self.estimate = Estimate(est.t, x, P)
         self.consecutive_fix_rejections = 0
         self._event(Severity.WARNING, f"estimator re-initialised at ({xy[0]:.2f}, {xy[1]:.2f}) "

@@ -50,3 +50,35 @@ async def test_a_vessel_turned_by_hand_gets_its_compass_heading_back() -> None:
     task.on_heading(HeadingMeasurement(t + RESET_AFTER * dt, turned + 0.01))
     assert task.consecutive_heading_rejections == 0
     assert task.rejected["heading"] == RESET_AFTER
+
+
+@pytest.mark.asyncio
+async def test_a_vessel_carried_while_under_way_is_re_initialised_once() -> None:
+    """Issue 18 item 8: the position reset used to zero the velocity with 5 cm/s confidence,
+    so under way at 0.25 m/s every following fix looked wrong again and the estimator
+    re-initialised fix after fix (the cascade seen in loaded SITL missions)."""
+    bus = Bus()
+    bus.bind_loop(asyncio.get_running_loop())
+    declare_topics(bus)
+    events = bus["events"].subscribe(256)
+    task = EstimatorTask(bus, load_config(EXAMPLE))
+    speed, period = 0.25, 1 / 1.75  # m/s along X, heading 0; the positioning's ping period
+    t0 = 10_000_000_000
+
+    def at(k: int, offset: float = 0.0) -> None:
+        t = t0 + int(k * period * 1e9)
+        for j in range(4):  # the compass in between
+            task.on_heading(HeadingMeasurement(t + j * 125_000_000, 0.0))
+        task.on_fix(PositionFix(t, (speed * k * period + offset, 0.0), FIX_COV))
+
+    task.on_heading(HeadingMeasurement(t0, 0.0))
+    for k in range(20):  # under way, the filter following
+        at(k)
+    assert task.estimate is not None and task.estimate.nu[0] == pytest.approx(speed, abs=0.03)
+    for k in range(20, 40):  # carried 1 m ahead at once, still under way
+        at(k, offset=1.0)
+    texts = []
+    while (item := events.get_nowait()) is not None:
+        texts.append(item.value.text)
+    assert sum("re-initialised" in x for x in texts) == 1, texts
+    assert task.estimate.nu[0] == pytest.approx(speed, abs=0.03)
