@@ -652,7 +652,7 @@ def advance_leg(
 
     ``tau``, ``mean``, ``cov`` are the maneuver's predicted error samples (Algorithm 5, tau from
     0, before its termination criterion). A learning sample's regressors are means over its
-    interval (``sim.learning_runs``, the daemon's learner), so its statistics are those of
+    interval (``tools.learning_runs``, the daemon's learner), so its statistics are those of
     the interval's mean error, exact from the error's covariance at the interval's start
     (``_transitions``); the mean error and the heading are taken at the interval's middle,
     interpolated linearly between the prediction's samples. The thesis sums point

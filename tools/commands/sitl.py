@@ -42,7 +42,14 @@ from daemon.errors import UserError
 from daemon.mavlink_link import write_signing_key
 from daemon.mission_intake import InvalidMissionError, check_mission, scenario_mission
 from tools.commands.learn import parameter_alpha
-from tools.sitl import MissionFailedError, MissionSummary, fly, sitl_daemon, wait_for
+from tools.sitl import (
+    HarnessTimeoutError,
+    MissionFailedError,
+    MissionSummary,
+    fly,
+    sitl_daemon,
+    wait_for,
+)
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -254,7 +261,7 @@ def main(args: argparse.Namespace) -> int:
                 Path(args.scenario), args.missions, args.speed, args.rate, out, args.seed,
                 args.vehicle_id, args.idle, tuple(args.connect), foxglove_port=args.foxglove,
                 signing=args.signing, on_end=report, first_number=next_mission_number(out)))
-        except MissionFailedError as exc:
+        except (MissionFailedError, HarnessTimeoutError) as exc:  # the summaries are printed
             raise UserError(f"{args.scenario}: {exc}") from None
     if summaries is None:
         return 1
