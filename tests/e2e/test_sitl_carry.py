@@ -46,7 +46,7 @@ async def test_a_vessel_set_down_turning_is_found_where_it_is(tmp_path) -> None:
 
 
 def test_a_harness_timeout_ends_the_run_with_one_line(tmp_path, monkeypatch, capsys) -> None:
-    from daemon import cli
+    from tools import cli
     from tools.commands import sitl as command
     from tools.sitl import HarnessTimeoutError
 
