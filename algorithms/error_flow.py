@@ -21,6 +21,7 @@ from numba import njit
 
 from algorithms.execution import ARM_WINDOW_S, TIMEOUT_S
 from algorithms.maneuvers import displacement
+from algorithms.small_linalg import matmul, matvec, sandwich
 
 ALONG, CROSS, HEADING = 3, 4, 5
 RK4_STEP = 0.1
@@ -73,7 +74,7 @@ def _rate(e: np.ndarray, t: float, nu_r: np.ndarray, psi0: float, A0: np.ndarray
     c, s = math.cos(psi_r), math.sin(psi_r)
     fx = c * f_global[0] + s * f_global[1]
     fy = -s * f_global[0] + c * f_global[1]
-    out = A0 @ e + d
+    out = matvec(A0, e) + d
     out[0] += fx
     out[1] += fy
     if nonlinear:
@@ -81,7 +82,14 @@ def _rate(e: np.ndarray, t: float, nu_r: np.ndarray, psi0: float, A0: np.ndarray
     return out
 
 
-@njit(cache=True)
+_VEC, _MAT = "float64[::1]", "float64[:, ::1]"
+
+
+# flow_mean and flow_cov have their one signature spelled out: their callers pass the flag
+# both as a literal True and as a variable, which numba would otherwise type (and
+# compile, with everything they call) twice
+@njit(f"{_VEC}({_VEC}, float64, float64, {_VEC}, float64, {_MAT}, {_VEC}, {_VEC}, boolean)",
+      cache=True)
 def flow_mean(e: np.ndarray, t0: float, h: float, nu_r: np.ndarray, psi0: float,
               A0: np.ndarray, d: np.ndarray, f_global: np.ndarray, nonlinear: bool
               ) -> np.ndarray:
@@ -101,14 +109,16 @@ def flow_mean(e: np.ndarray, t0: float, h: float, nu_r: np.ndarray, psi0: float,
 
 @njit(cache=True)
 def _lyapunov_rate(S: np.ndarray, A: np.ndarray, W: np.ndarray, noise: bool) -> np.ndarray:
-    AS = A @ S
-    out = AS + AS.T
-    if noise:
-        out += W
+    AS = matmul(A, S)
+    n = S.shape[0]
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = AS[i, j] + AS[j, i] + (W[i, j] if noise else 0.0)
     return out
 
 
-@njit(cache=True)
+@njit(f"{_MAT}({_MAT}, {_MAT}, {_MAT}, float64, boolean)", cache=True)
 def flow_cov(S: np.ndarray, A: np.ndarray, W: np.ndarray, h: float, noise: bool
              ) -> np.ndarray:
     """The covariance after time h (either sign) of e' = A e (+ w ~ N(0, W) when
@@ -219,5 +229,5 @@ def switch(mean: np.ndarray, cov: np.ndarray, nu_r: np.ndarray, start: np.ndarra
         T = np.eye(6)
         for i in range(3):
             T[3 + i, index] -= vel[i] / rate
-        M = T @ M
-    return out, M @ cov @ M.T
+        M = matmul(T, M)
+    return out, sandwich(M, cov)

@@ -21,6 +21,7 @@ from numba import njit
 
 from algorithms.error_flow import flow_cov, flow_mean, reference_pose, remainder, switch
 from algorithms.hull_geometry import hull_nearest, point_nearest
+from algorithms.small_linalg import matvec, sandwich
 
 ALONG, CROSS, HEADING = 3, 4, 5
 MIN_GATE_VARIANCE = 1e-12
@@ -72,7 +73,7 @@ def gate_update(mean: np.ndarray, cov: np.ndarray, h: np.ndarray, limit: float) 
     or hits with certainty and leaves the distribution as it is.
     """
     n = mean.shape[0]
-    Sh = cov @ h
+    Sh = matvec(cov, h)
     ybar = 0.0
     V = 0.0
     for i in range(n):
@@ -173,7 +174,7 @@ def nominal_risk(pose: np.ndarray, mean: np.ndarray, cov: np.ndarray, hx: float,
                   np.ones(k, dtype=np.bool_), h, d)
     z_min = math.inf
     for r in range(n):
-        Sh = cov @ h[r]
+        Sh = matvec(cov, h[r])
         V = 0.0
         y = 0.0
         for i in range(6):
@@ -226,21 +227,28 @@ def hull_gates(ref: np.ndarray, mean: np.ndarray, cov: np.ndarray, hx: float, hy
     h = np.empty((5 * k, 6))
     d = np.empty(5 * k)
     n = hull_rows(x, y, psi, c, s, hx, hy, edges, starts, near, h, d)
-    # rows ordered nearest hull points first, then the corners obstacle by obstacle
+    # rows ordered nearest hull points first, then the corners obstacle by obstacle, then
+    # by distance (a stable insertion sort: the ties keep that order)
     n_near = n // 5
-    order_rows = np.empty(n, dtype=np.int64)
+    order = np.empty(n, dtype=np.int64)
     for i in range(n_near):
-        order_rows[i] = 5 * i
+        order[i] = 5 * i
         for j in range(4):
-            order_rows[n_near + 4 * i + j] = 5 * i + 1 + j
-    h = h[order_rows]
-    d = d[order_rows]
-    hS = h @ cov
+            order[n_near + 4 * i + j] = 5 * i + 1 + j
+    for a in range(1, n):
+        r = order[a]
+        b = a
+        while b > 0 and d[order[b - 1]] > d[r]:
+            order[b] = order[b - 1]
+            b -= 1
+        order[b] = r
+    hS = np.zeros((n, 6))  # h cov
     V = np.empty(n)
     for r in range(n):
-        V[r] = hS[r] @ h[r]
-    cross = hS @ np.ascontiguousarray(h.T)
-    order = np.argsort(d, kind="mergesort")
+        for k in range(6):
+            for j in range(6):
+                hS[r, j] += h[r, k] * cov[k, j]
+        V[r] = _dot(hS[r], h[r])
     kept = 0
     keep = np.empty(n, dtype=np.int64)
     for idx in range(n):
@@ -249,7 +257,8 @@ def hull_gates(ref: np.ndarray, mean: np.ndarray, cov: np.ndarray, hx: float, hy
             continue
         implied = False
         for a in range(kept):
-            if cross[i, keep[a]] > IMPLIED_CORRELATION * math.sqrt(max(V[i] * V[keep[a]], 0.0)):
+            j = keep[a]
+            if _dot(hS[i], h[j]) > IMPLIED_CORRELATION * math.sqrt(max(V[i] * V[j], 0.0)):
                 implied = True
         if not implied:
             keep[kept] = i
@@ -257,8 +266,17 @@ def hull_gates(ref: np.ndarray, mean: np.ndarray, cov: np.ndarray, hx: float, hy
     for a in range(kept):
         i = keep[a]
         h_out[a] = h[i]
-        limit_out[a] = h[i] @ mean + d[i]
+        limit_out[a] = _dot(h[i], mean) + d[i]
     return kept
+
+
+@njit(cache=True)
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """a . b of two (n,) rows."""
+    acc = 0.0
+    for i in range(a.shape[0]):
+        acc += a[i] * b[i]
+    return acc
 
 
 @njit(cache=True)
@@ -268,8 +286,12 @@ def leg_samples(start_time: float, duration: float, dt_obs: float, step: float
     ``start_time``, and each sample's gate window: the index j of the plan-time window
     [j dt_obs, (j + 1) dt_obs) it falls in. Each window gets one gate in each leg it
     spans; every step is ``step`` long but the leg's last."""
-    taus = np.arange(0.0, duration - 1e-9, step)
-    window = np.floor((start_time + taus) / dt_obs + 1e-9).astype(np.int64)
+    n = max(0, math.ceil((duration - 1e-9) / step))
+    taus = np.empty(n)
+    window = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        taus[i] = i * step
+        window[i] = math.floor((start_time + taus[i]) / dt_obs + 1e-9)
     return taus, window
 
 
@@ -352,16 +374,17 @@ def gated_leg(
             forcing = d_trim.copy()
             forcing[0] += f0
             forcing[1] += f1
-            e_mid = I_half @ mean + G_half @ (forcing + remainder(nu_r, mean, f0, f1))
-            mean = I_full @ mean + G_full @ (forcing + remainder(nu_r, e_mid, f0, f1))
+            e_mid = matvec(I_half, mean) + matvec(G_half, forcing + remainder(nu_r, mean, f0, f1))
+            mean = matvec(I_full, mean) + matvec(G_full, forcing + remainder(nu_r, e_mid, f0,
+                                                                                f1))
         else:
             psi = start[2] + nu_r[2] * tau
             c, s = math.cos(psi), math.sin(psi)
             z[:6] = mean
             z[7] = c * fx + s * fy
             z[8] = -s * fx + c * fy
-            mean = (M @ z)[:6]
-        cov = _sandwich(Phi, cov) + Qd
+            mean = matvec(M, z)[:6]
+        cov = sandwich(Phi, cov) + Qd
     if termination >= 0:
         mean, cov = switch(mean, cov, nu_r, start, duration, termination == ALONG, A0, d_trim,
                            W, f_global)
@@ -369,23 +392,3 @@ def gated_leg(
             and np.all(np.isfinite(cov))):
         return NONFINITE, log_clear, mean, cov
     return OK, log_clear, mean, cov
-
-
-@njit(cache=True)
-def _sandwich(P: np.ndarray, S: np.ndarray) -> np.ndarray:
-    """P S P^T, by loops (the operands are 6x6 slices of any layout)."""
-    n = S.shape[0]
-    PS = np.zeros((n, n))
-    for i in range(n):
-        for k in range(n):
-            p = P[i, k]
-            for j in range(n):
-                PS[i, j] += p * S[k, j]
-    out = np.zeros((n, n))
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += PS[i, k] * P[j, k]
-            out[i, j] = acc
-    return out
