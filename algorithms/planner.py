@@ -20,8 +20,8 @@ import heapq
 import itertools
 import math
 import time
-from collections.abc import Iterator
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numba import njit
@@ -157,6 +157,37 @@ class PlanResult:
     time_only: bool
     saturation: Saturation
     """The chosen plan's mean command against the vessel's thrust limit."""
+    bound: float = 1.0
+    """The plan's cost over a lower bound of the least cost: 1 when the search proved the
+    plan the cheapest, more when a ``Termination`` stopped it first."""
+
+
+COMPLETION_TRIES = 20
+"""Expanded nodes, nearest the goal first, whose direct approach to the goal is tried when
+a ``Termination`` stops the search before any plan reached the goal."""
+
+
+@dataclass(frozen=True)
+class Termination:
+    """When ``plan`` stops short of proving its plan the cheapest and returns the best one
+    found so far with its bound (OMPL's planner termination condition): after ``budget_s``
+    seconds of ``clock`` or ``max_expansions`` expansions, whichever comes first."""
+
+    budget_s: float = math.inf
+    max_expansions: int | None = None
+    clock: Callable[[], float] = time.monotonic
+
+    def start(self) -> Callable[[int], bool]:
+        """The condition of one search from now: true once the budget is spent, given the
+        expansions so far."""
+        t0 = self.clock()
+
+        def spent(expansions: int) -> bool:
+            if self.max_expansions is not None and expansions >= self.max_expansions:
+                return True
+            return self.clock() - t0 >= self.budget_s
+
+        return spent
 
 
 @dataclass
@@ -389,7 +420,8 @@ def _plan_of(nodes: list[_Node], i: int, problem: PlanningProblem, trims: dict) 
                 trims[problem.start_letter].nu, tuple(maneuvers))
 
 
-def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
+def plan(problem: PlanningProblem, *, time_only: bool = False,
+         termination: Termination | None = None) -> PlanResult:
     """Algorithm 8: the least-cost plan from the start to within tolerance of the goal.
 
     The search is lazy: a child enters the queue with the lower bound of its f that the
@@ -399,10 +431,16 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
     final cost, so the plan is still the least-cost one, and most children are never
     evaluated.
 
+    With ``termination``, once it holds the search returns the cheapest evaluated plan that
+    reaches the goal (or, if there is none yet, the first of the goal approaches from the
+    COMPLETION_TRIES expanded nodes nearest the goal that is collision-free), with
+    ``bound`` its cost over the queue's least f, a lower bound of the least cost.
+
     Raises NoPlanError (reason start_in_obstacle, goal_in_obstacle, unreachable or
     budget_exhausted) when there is none.
     """
     t0 = time.perf_counter()
+    spent = None if termination is None else termination.start()
     search = _Search(problem, time_only)
     _check_endpoints(search)
     h0 = float(search.heuristic(problem.start[:2])[0])
@@ -419,9 +457,10 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
     tree: list[np.ndarray] = []
     goal = np.asarray(problem.goal)
     best: dict[tuple, float] = {}
+    incumbent = -1  # the cheapest evaluated node within the goal tolerance
     iterations = 0
     while queue:
-        _, _, evaluated, i = heapq.heappop(queue)
+        f_popped, _, evaluated, i = heapq.heappop(queue)
         if not evaluated:
             parent_id, child, h, end, g_low, key = pending[i]
             g_max = best.get(key, math.inf)
@@ -439,6 +478,9 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
             nodes.append(node)
             cells.append(key)
             tree.append(path)
+            if (np.hypot(*(node.pose[:2] - goal)) <= problem.goal_tolerance
+                    and (incumbent < 0 or g < nodes[incumbent].cost(time_only))):
+                incumbent = len(nodes) - 1
             heapq.heappush(queue, (_f(node, h, time_only), next(order), True, len(nodes) - 1))
             continue
         node = nodes[i]
@@ -446,6 +488,9 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
             continue  # dominated by a cheaper node that reached its cell after it
         if i > 0 and np.hypot(*(node.pose[:2] - goal)) <= problem.goal_tolerance:
             return _result(search, nodes, i, iterations, tree, t0)
+        if spent is not None and spent(iterations):
+            lower = min(f_popped, queue[0][0]) if queue else f_popped
+            return _best_so_far(search, nodes, incumbent, lower, iterations, tree, t0)
         if iterations >= problem.max_iterations:
             raise NoPlanError("budget_exhausted", f"no plan: search budget of "
                               f"{problem.max_iterations} iterations exhausted")
@@ -465,6 +510,31 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
             heapq.heappush(queue, (f, next(order), False, len(pending) - 1))
     raise NoPlanError("unreachable", "no plan: every branch of the search collides "
                       "before reaching the goal")
+
+
+def _best_so_far(search: _Search, nodes: list[_Node], incumbent: int, lower: float,
+                 iterations: int, tree: list[np.ndarray], t0: float) -> PlanResult:
+    """The plan a spent ``Termination`` returns (see ``plan``): the incumbent, or a goal
+    approach from an expanded node; ``lower`` is the least f still open."""
+    p, time_only = search.problem, search.time_only
+    if incumbent < 0:
+        goal = np.array([p.goal])
+        expanded = sorted((i for i in {n.parent for n in nodes[1:]} | {0}),
+                          key=lambda i: float(search.heuristic(nodes[i].pose[None, :2])[0]))
+        for i in expanded[:COMPLETION_TRIES]:
+            a = approaches(nodes[i].pose, goal, search.trims)[0]
+            n = None if a is None else search.evaluate(i, nodes[i], search.maneuvers(nodes[i], a))
+            if n is not None and math.isfinite(n[0].cost(time_only)):
+                nodes.append(n[0])
+                tree.append(n[1])
+                incumbent = len(nodes) - 1
+                break
+        else:
+            raise NoPlanError("budget_exhausted", "no plan: the planning budget ran out "
+                              "before any plan reached the goal")
+    result = _result(search, nodes, incumbent, iterations, tree, t0)
+    cost = nodes[incumbent].cost(time_only)
+    return replace(result, bound=cost / min(lower, cost) if lower > 0 else math.inf)
 
 
 def _f(node: _Node, h: float, time_only: bool) -> float:
