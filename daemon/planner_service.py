@@ -7,7 +7,10 @@ A plan is published twice: as a PlanMessage (plan string and JSON, predicted mea
 cross-track sd, Phit, cost) for telemetry and the log, then as PlanReady with its
 controllers for the control loop. A planner error or a worker that dies is a PlanFailure.
 The planner is ``algorithms.planner`` (Algorithm 8); a new worker loads its compiled
-kernels (``planner.warm_up``) before it takes a job.
+kernels (``planner.warm_up``, a compilation of tens of seconds on an empty numba cache)
+and says so before it takes a job, and the plan timeout runs from then. The search has
+PLAN_BUDGET_SHARE of the timeout (``planner.Termination``): when it runs out the best plan
+found so far is published with its bound instead of a failure.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import math
 import multiprocessing
 import signal
 import time
@@ -48,6 +52,9 @@ from daemon.tuning import planning_base, tuned_vessel
 log = logging.getLogger(__name__)
 
 PATH_POINTS = 60
+PLAN_BUDGET_SHARE = 0.5
+"""Share of the plan timeout the search may take before it returns its best plan so far:
+the rest is for the prediction of the plan found and the way back."""
 
 
 @dataclass(frozen=True)
@@ -58,6 +65,8 @@ class PlanJob:
     scenario: Scenario
     start: np.ndarray
     cw: float = 1.0
+    budget_s: float = math.inf
+    """The search's wall-clock budget (``planner.Termination``)."""
 
 
 @dataclass(frozen=True)
@@ -77,6 +86,8 @@ class PlanOutcome:
     """``Saturation.describe()`` if the plan's command is predicted above the thrust limit
     (``Saturation.exceeded``), else empty."""
     error: str = ""
+    bound: float = 1.0
+    """The plan's cost over a lower bound of the least cost (``PlanResult.bound``)."""
 
 
 # --- the worker ----------------------------------------------------------------------------
@@ -87,7 +98,7 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
     try:
         problem = planner.PlanningProblem.from_scenario(job.scenario, start=job.start,
                                                         start_letter="e", cw=job.cw)
-        result = planner.plan(problem)
+        result = planner.plan(problem, termination=planner.Termination(budget_s=job.budget_s))
         plan, pred = result.plan, result.prediction
         controllers = plan_controllers(job.scenario.vessel, plan)
     except (ValueError, ArithmeticError) as exc:  # NoPlanError, PlanError, ControlError
@@ -98,14 +109,14 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
         int(result.iterations), "algorithms.planner",
         tuple((float(x), float(y)) for x, y in pred.mean_pose[::step, :2]),
         tuple(float(s) for s in pred.std(CROSS)[::step]),
-        result.saturation.describe() if result.saturation.exceeded else "",
+        result.saturation.describe() if result.saturation.exceeded else "", bound=result.bound,
     )
 
 
 def _serve(conn: Connection) -> None:
     """The worker's loop: a job in, an outcome out, until the daemon closes the pipe."""
     with contextlib.suppress(EOFError, KeyboardInterrupt):
-        planner.warm_up()
+        conn.send(planner.warm_up())
         while True:
             conn.send(compute_plan(conn.recv()))
 
@@ -131,6 +142,22 @@ class PlanWorker:
                                    daemon=True)
         self.process.start()
         child.close()
+        self._ready: asyncio.Future | None = None
+
+    @property
+    def is_ready(self) -> bool:
+        """Whether the worker has said it loaded its kernels."""
+        return self._ready is not None and self._ready.done() and not (
+            self._ready.cancelled() or self._ready.exception())
+
+    async def ready(self) -> float:
+        """Wait (in a thread, which a cancelled caller leaves running for the next) until
+        the worker has loaded or compiled its kernels; their seconds. EOFError if the
+        worker dies first."""
+        if self._ready is None:
+            self._ready = asyncio.ensure_future(asyncio.to_thread(self.conn.recv))
+            self._ready.add_done_callback(lambda f: f.cancelled() or f.exception())
+        return float(await asyncio.shield(self._ready))
 
     async def solve(self, job: PlanJob) -> PlanOutcome:
         """Send a job and wait (in a thread) for its outcome; EOFError if the worker dies."""
@@ -229,9 +256,23 @@ class PlannerService:
             self._fail(request.request_id, job)
             return
         assert self.worker is not None
-        started = time.monotonic()
         timeout_s = self.timeout_s if self.params is None else self.params["FS_PLAN_TMO"]
+        job = replace(job, budget_s=PLAN_BUDGET_SHARE * timeout_s)
+        if not self.worker.is_ready:  # no timeout: a cancelled request leaves it compiling
+            self._event(Severity.INFO, "planner: loading its compiled kernels (the first "
+                        "start after an install compiles them, up to a minute)")
+            try:
+                warm_up_s = await self.worker.ready()
+            except (EOFError, OSError):
+                await asyncio.to_thread(self.worker.process.join, 2.0)
+                code = self.worker.process.exitcode
+                self._replace_worker()
+                self._fail(request.request_id, f"planner worker died while loading its "
+                           f"kernels ({exit_description(code)})")
+                return
+            self._event(Severity.INFO, f"planner ready after {warm_up_s:.1f} s")
         try:
+            started = time.monotonic()
             async with asyncio.timeout(timeout_s):
                 outcome = await self.worker.solve(job)
         except asyncio.CancelledError:
@@ -266,8 +307,10 @@ class PlannerService:
             outcome.p_hit, outcome.cost, outcome.iterations, wall_time_s, outcome.mean_path,
             outcome.cross_track_std, outcome.request_id, outcome.planner)
         self.bus["plan"].publish(message)
+        bound = "" if outcome.bound == 1.0 else (
+            f", budget spent: cost at most {outcome.bound:.3f}x the least")
         self._event(Severity.INFO, f"plan {message.plan} ({plan.duration:.1f} s, Phit "
-                    f"{format_probability(outcome.p_hit)}, cost {outcome.cost:.1f}) by "
+                    f"{format_probability(outcome.p_hit)}, cost {outcome.cost:.1f}{bound}) by "
                     f"{outcome.planner} in {wall_time_s:.2f} s")
         if outcome.saturation:
             self._event(Severity.WARNING, f"plan {message.plan}: {outcome.saturation}")

@@ -27,6 +27,11 @@ def test_plan_writes_png_and_a_json_plan_that_predict_accepts(tmp_path, capsys):
     assert "40.0 s" in capsys.readouterr().out
 
 
+def test_plan_with_a_budget_it_does_not_spend_says_the_plan_is_the_least_cost(capsys):
+    assert main(["plan", NARROW, "--time-only", "--budget", "600"]) == 0
+    assert "the least-cost plan (bound 1.000)" in capsys.readouterr().out
+
+
 BASE = """
 start = [0.0, 0.0, 0.0]
 goal = [3.0, 0.0]
@@ -42,6 +47,7 @@ polygon = [[1.0, -0.5], [2.0, -0.5], [2.0, 0.5], [1.0, 0.5]]
         (BASE.replace("goal = [3.0", "goal = [1.5"), [], "no plan: the goal"),
         (BASE, ["--max-iterations", "1"], "no plan: search budget of 1"),
         (BASE, ["--max-iterations", "0"], "--max-iterations must be at least 1"),
+        (BASE, ["--budget", "0"], "--budget must be a positive number of seconds"),
     ],
 )
 def test_no_plan_is_one_clear_line(tmp_path, capsys, text, args, message):
