@@ -13,6 +13,8 @@ $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[dev]'
+	@echo "compiling the planner's kernels into numba's cache (once per install, about 30 s)"
+	$(BIN)/python -c "from algorithms.planner import warm_up; print(f'{warm_up():.0f} s')"
 	touch $(STAMP)
 
 demo: $(STAMP)
