@@ -207,7 +207,7 @@ def switch(mean: np.ndarray, cov: np.ndarray, nu_r: np.ndarray, start: np.ndarra
     shift = t - duration
     _criterion(mean, start, nu_r, t, end, along_track, rel)
     out = mean.copy()
-    out[3:] = rel
+    out[3], out[4], out[5] = rel[0], rel[1], rel[2]
     out[index] = 0.0
     if abs(shift) > 1e-9:
         ce, se = math.cos(end[2]), math.sin(end[2])

@@ -265,7 +265,10 @@ def hull_gates(ref: np.ndarray, mean: np.ndarray, cov: np.ndarray, hx: float, hy
             kept += 1
     for a in range(kept):
         i = keep[a]
-        h_out[a] = h[i]
+        # element by element here and below: assigning an array to a row compiles
+        # numba's shape-mismatch error message, string formatting and all
+        for j in range(6):
+            h_out[a, j] = h[i, j]
         limit_out[a] = _dot(h[i], mean) + d[i]
     return kept
 
@@ -336,8 +339,10 @@ def gated_leg(
     fx, fy = f_global[0], f_global[1]
     pose = np.empty(3)
     for j in range(S):
-        out_mean[j] = mean
-        out_cov[j] = cov
+        for a in range(6):
+            out_mean[j, a] = mean[a]
+            for b in range(6):
+                out_cov[j, a, b] = cov[a, b]
         tau = taus[j]
         w = window[j]
         if k > 0 and gated != w:
