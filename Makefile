@@ -16,6 +16,8 @@ $(STAMP): pyproject.toml
 	# MAVProxy for the ground-station tests, without its GUI dependencies (~950 MB): it needs
 	# only pymavlink and pyserial, which the project already installs
 	$(BIN)/pip install --quiet --no-deps 'MAVProxy>=1.8,<1.9'
+	@echo "compiling the planner's kernels into numba's cache (once per install, about 30 s)"
+	$(BIN)/python -c "from algorithms.planner import warm_up; print(f'{warm_up():.0f} s')"
 	touch $(STAMP)
 
 demo: $(STAMP)

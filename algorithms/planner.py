@@ -25,8 +25,8 @@ import heapq
 import itertools
 import math
 import time
-from collections.abc import Iterator
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numba import njit
@@ -176,6 +176,37 @@ class PlanResult:
     """The chosen plan's mean command against the vessel's thrust limit."""
     p_goal: float = 1.0
     """Predicted probability that the vessel ends within the success radius of the goal."""
+    bound: float = 1.0
+    """The plan's cost over a lower bound of the least cost: 1 when the search proved the
+    plan the cheapest, more when a ``Termination`` stopped it first."""
+
+
+COMPLETION_TRIES = 20
+"""Expanded nodes, nearest the goal first, whose direct approach to the goal is tried when
+a ``Termination`` stops the search before any plan reached the goal."""
+
+
+@dataclass(frozen=True)
+class Termination:
+    """When ``plan`` stops short of proving its plan the cheapest and returns the best one
+    found so far with its bound (OMPL's planner termination condition): after ``budget_s``
+    seconds of ``clock`` or ``max_expansions`` expansions, whichever comes first."""
+
+    budget_s: float = math.inf
+    max_expansions: int | None = None
+    clock: Callable[[], float] = time.monotonic
+
+    def start(self) -> Callable[[int], bool]:
+        """The condition of one search from now: true once the budget is spent, given the
+        expansions so far."""
+        t0 = self.clock()
+
+        def spent(expansions: int) -> bool:
+            if self.max_expansions is not None and expansions >= self.max_expansions:
+                return True
+            return self.clock() - t0 >= self.budget_s
+
+        return spent
 
 
 @dataclass
@@ -420,7 +451,8 @@ def _plan_of(nodes: list[_Node], i: int, problem: PlanningProblem, trims: dict) 
                 trims[problem.start_letter].nu, tuple(maneuvers))
 
 
-def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
+def plan(problem: PlanningProblem, *, time_only: bool = False,
+         termination: Termination | None = None) -> PlanResult:
     """Algorithm 8: the least-cost plan from the start to within tolerance of the goal.
 
     The search is lazy: a child enters the queue with the lower bound of its f that the
@@ -430,10 +462,16 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
     final cost, so the plan is still the least-cost one, and most children are never
     evaluated.
 
+    With ``termination``, once it holds the search returns the cheapest evaluated plan that
+    reaches the goal (or, if there is none yet, the first of the goal approaches from the
+    COMPLETION_TRIES expanded nodes nearest the goal that is collision-free), with
+    ``bound`` its cost over the queue's least f, a lower bound of the least cost.
+
     Raises NoPlanError (reason start_in_obstacle, goal_in_obstacle, unreachable or
     budget_exhausted) when there is none.
     """
     t0 = time.perf_counter()
+    spent = None if termination is None else termination.start()
     search = _Search(problem, time_only)
     _check_endpoints(search)
     h0 = float(search.heuristic(problem.start[:2])[0])
@@ -452,8 +490,9 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
     best: dict[tuple, float] = {}
     iterations = 0
     p_goals: dict[int, float] = {}
+    incumbent = -1  # the cheapest evaluated node whose end is the plan (a _GOAL entry)
     while queue:
-        _, _, kind, i = heapq.heappop(queue)
+        f_popped, _, kind, i = heapq.heappop(queue)
         if kind == _GOAL:
             return _result(search, nodes, i, iterations, tree, t0, p_goals[i])
         if kind == _PENDING:
@@ -480,11 +519,17 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
                 terminal = node.cost(time_only, p_goals[k])
                 if math.isfinite(terminal):  # before its _NODE entry at equal f
                     heapq.heappush(queue, (terminal, next(order), _GOAL, k))
+                    if incumbent < 0 or terminal < nodes[incumbent].cost(
+                            time_only, p_goals[incumbent]):
+                        incumbent = k
             heapq.heappush(queue, (_f(node, h, time_only), next(order), _NODE, k))
             continue
         node = nodes[i]
         if i > 0 and best[cells[i]] < node.cost(time_only):
             continue  # dominated by a cheaper node that reached its cell after it
+        if spent is not None and spent(iterations):
+            lower = min(f_popped, queue[0][0]) if queue else f_popped
+            return _best_so_far(search, nodes, incumbent, p_goals, lower, iterations, tree, t0)
         if iterations >= problem.max_iterations:
             raise NoPlanError("budget_exhausted", f"no plan: search budget of "
                               f"{problem.max_iterations} iterations exhausted")
@@ -508,6 +553,38 @@ def plan(problem: PlanningProblem, *, time_only: bool = False) -> PlanResult:
 
 _PENDING, _NODE, _GOAL = 0, 1, 2
 """Queue entries: a child not yet evaluated, a node to expand, a node's end as the plan."""
+
+
+def _best_so_far(search: _Search, nodes: list[_Node], incumbent: int,
+                 p_goals: dict[int, float], lower: float, iterations: int,
+                 tree: list[np.ndarray], t0: float) -> PlanResult:
+    """The plan a spent ``Termination`` returns (see ``plan``): the incumbent, or a goal
+    approach from an expanded node; ``lower`` is the least f still open."""
+    p, time_only = search.problem, search.time_only
+    if incumbent < 0:
+        goal = np.array([p.goal])
+        expanded = sorted((i for i in {n.parent for n in nodes[1:]} | {0}),
+                          key=lambda i: float(search.heuristic(nodes[i].pose[None, :2])[0]))
+        for i in expanded[:COMPLETION_TRIES]:
+            a = approaches(nodes[i].pose, goal, search.trims)[0]
+            n = None if a is None else search.evaluate(i, nodes[i], search.maneuvers(nodes[i], a))
+            if n is None:
+                continue
+            node = n[0]
+            p_goal = 1.0 if time_only else goal_probability(
+                node.pose, node.mean, node.cov, p.goal, p.success_radius)
+            if math.isfinite(node.cost(time_only, p_goal)):
+                nodes.append(node)
+                tree.append(n[1])
+                incumbent = len(nodes) - 1
+                p_goals[incumbent] = p_goal
+                break
+        else:
+            raise NoPlanError("budget_exhausted", "no plan: the planning budget ran out "
+                              "before any plan reached the goal")
+    result = _result(search, nodes, incumbent, iterations, tree, t0, p_goals[incumbent])
+    cost = result.cost
+    return replace(result, bound=cost / min(lower, cost) if lower > 0 else math.inf)
 
 
 def _f(node: _Node, h: float, time_only: bool) -> float:

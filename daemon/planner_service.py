@@ -7,9 +7,12 @@ A plan is published twice: as a PlanMessage (plan string and JSON, predicted mea
 cross-track sd, Phit, cost) for telemetry and the log, then as PlanReady with its
 controllers for the control loop. A planner error or a worker that dies is a PlanFailure.
 The planner is ``algorithms.planner`` (Algorithm 8); a new worker loads its compiled
-kernels (``planner.warm_up``, 20 s or more on a machine whose numba cache is empty) before
-it takes a job, and says when it has. Until the first worker has, ``planner_readiness``
-says not ready and AUTO is refused ("planner warming up", ``daemon.modes``).
+kernels (``planner.warm_up``, tens of seconds on a machine whose numba cache is empty)
+before it takes a job, and says when it has; the plan timeout runs from then. Until the
+first worker has, ``planner_readiness`` says not ready and AUTO is refused ("planner
+warming up", ``daemon.modes``). The search has PLAN_BUDGET_SHARE of the timeout
+(``planner.Termination``): when it runs out the best plan found so far is published with
+its bound instead of a failure.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import math
 import multiprocessing
 import signal
 import time
@@ -51,6 +55,9 @@ from daemon.tuning import planning_base, tuned_vessel
 log = logging.getLogger(__name__)
 
 PATH_POINTS = 60
+PLAN_BUDGET_SHARE = 0.5
+"""Share of the plan timeout the search may take before it returns its best plan so far:
+the rest is for the prediction of the plan found and the way back."""
 
 
 @dataclass(frozen=True)
@@ -64,6 +71,8 @@ class PlanJob:
     success_tolerance: float | None = None
     """The mission's goal tolerance, which P_goal is computed for (the scenario's is the
     share of it the nominal end may use)."""
+    budget_s: float = math.inf
+    """The search's wall-clock budget (``planner.Termination``)."""
 
 
 @dataclass(frozen=True)
@@ -84,6 +93,8 @@ class PlanOutcome:
     """``Saturation.describe()`` if the plan's command is predicted above the thrust limit
     (``Saturation.exceeded``), else empty."""
     error: str = ""
+    bound: float = 1.0
+    """The plan's cost over a lower bound of the least cost (``PlanResult.bound``)."""
 
 
 # --- the worker ----------------------------------------------------------------------------
@@ -95,7 +106,7 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
         problem = planner.PlanningProblem.from_scenario(job.scenario, start=job.start,
                                                         start_letter="e", cw=job.cw,
                                                         success_tolerance=job.success_tolerance)
-        result = planner.plan(problem)
+        result = planner.plan(problem, termination=planner.Termination(budget_s=job.budget_s))
         plan, pred = result.plan, result.prediction
         controllers = plan_controllers(job.scenario.vessel, plan)
     except (ValueError, ArithmeticError) as exc:  # NoPlanError, PlanError, ControlError
@@ -107,7 +118,7 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
         int(result.iterations), "algorithms.planner",
         tuple((float(x), float(y)) for x, y in pred.mean_pose[::step, :2]),
         tuple(float(s) for s in pred.std(CROSS)[::step]),
-        result.saturation.describe() if result.saturation.exceeded else "",
+        result.saturation.describe() if result.saturation.exceeded else "", bound=result.bound,
     )
 
 
@@ -140,18 +151,26 @@ class PlanWorker:
                                    daemon=True)
         self.process.start()
         child.close()
-        self._warm_up: asyncio.Future[float] | None = None
+        self._ready: asyncio.Future | None = None
 
-    async def warmed_up(self) -> float:
-        """Wait until the worker has loaded its compiled kernels; the seconds that took
-        (EOFError if the worker dies first)."""
-        if self._warm_up is None:
-            self._warm_up = asyncio.ensure_future(asyncio.to_thread(self.conn.recv))
-        return await asyncio.shield(self._warm_up)
+    @property
+    def is_ready(self) -> bool:
+        """Whether the worker has said it loaded its kernels."""
+        return self._ready is not None and self._ready.done() and not (
+            self._ready.cancelled() or self._ready.exception())
+
+    async def ready(self) -> float:
+        """Wait (in a thread, which a cancelled caller leaves running for the next) until
+        the worker has loaded or compiled its kernels; their seconds. EOFError if the
+        worker dies first."""
+        if self._ready is None:
+            self._ready = asyncio.ensure_future(asyncio.to_thread(self.conn.recv))
+            self._ready.add_done_callback(lambda f: f.cancelled() or f.exception())
+        return float(await asyncio.shield(self._ready))
 
     async def solve(self, job: PlanJob) -> PlanOutcome:
         """Send a job and wait (in a thread) for its outcome; EOFError if the worker dies."""
-        await self.warmed_up()
+        await self.ready()
         self.conn.send(job)
         return await asyncio.to_thread(self.conn.recv)
 
@@ -200,7 +219,7 @@ class PlannerService:
 
     async def _announce_ready(self, worker: PlanWorker) -> None:
         try:
-            seconds = await worker.warmed_up()
+            seconds = await worker.ready()
         except (EOFError, OSError):
             self._readiness(PlannerReadiness(False, "planner worker died while loading"))
             self._event(Severity.CRITICAL, "planner worker died while loading its kernels")
@@ -267,9 +286,23 @@ class PlannerService:
             self._fail(request.request_id, job)
             return
         assert self.worker is not None
-        started = time.monotonic()
         timeout_s = self.timeout_s if self.params is None else self.params["FS_PLAN_TMO"]
+        job = replace(job, budget_s=PLAN_BUDGET_SHARE * timeout_s)
+        if not self.worker.is_ready:  # no timeout: a cancelled request leaves it compiling
+            self._event(Severity.INFO, "planner: loading its compiled kernels (the first "
+                        "start after an install compiles them, up to a minute)")
+            try:
+                warm_up_s = await self.worker.ready()
+            except (EOFError, OSError):
+                await asyncio.to_thread(self.worker.process.join, 2.0)
+                code = self.worker.process.exitcode
+                self._replace_worker()
+                self._fail(request.request_id, f"planner worker died while loading its "
+                           f"kernels ({exit_description(code)})")
+                return
+            self._event(Severity.INFO, f"planner ready after {warm_up_s:.1f} s")
         try:
+            started = time.monotonic()
             async with asyncio.timeout(timeout_s):
                 outcome = await self.worker.solve(job)
         except asyncio.CancelledError:
@@ -304,9 +337,11 @@ class PlannerService:
             outcome.p_hit, outcome.cost, outcome.iterations, wall_time_s, outcome.mean_path,
             outcome.cross_track_std, outcome.request_id, outcome.planner)
         self.bus["plan"].publish(message)
+        bound = "" if outcome.bound == 1.0 else (
+            f", budget spent: cost at most {outcome.bound:.3f}x the least")
         self._event(Severity.INFO, f"plan {message.plan} ({plan.duration:.1f} s, Phit "
                     f"{format_probability(outcome.p_hit)}, P_goal "
-                    f"{format_probability(outcome.p_goal)}, cost {outcome.cost:.1f}) by "
+                    f"{format_probability(outcome.p_goal)}, cost {outcome.cost:.1f}{bound}) by "
                     f"{outcome.planner} in {wall_time_s:.2f} s")
         if outcome.saturation:
             self._event(Severity.WARNING, f"plan {message.plan}: {outcome.saturation}")
