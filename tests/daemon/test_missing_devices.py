@@ -19,7 +19,7 @@ from daemon.app import Supervised, declare_topics, health_task, supervise
 from daemon.bus import Bus
 from daemon.config import load_config
 from daemon.devices import actuator_task, compass_task, positioning_task, rc_task, watch
-from daemon.mavlink_streams import STREAMS, BusView
+from daemon.mavlink_streams import HEADING_BITS, STREAMS, BusView
 from daemon.messages import Health, Severity
 from daemon.schemas import decode, encode
 from drivers.common import DriverHealth
@@ -83,10 +83,10 @@ async def test_missing_and_silent_devices_are_one_line_each_and_visible_in_healt
     assert details["actuators"]
     (status,) = STREAMS[mavlink.MAVLINK_MSG_ID_SYS_STATUS](
         mavlink.MAVLink(None), BusView(bus, None), 0)
-    sensors = (mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+    sensors = (HEADING_BITS | mavlink.MAV_SYS_STATUS_SENSOR_GPS
                | mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
                | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
-    assert status.onboard_control_sensors_present == sensors
+    assert status.onboard_control_sensors_present == sensors | mavlink.MAV_SYS_STATUS_PREARM_CHECK
     assert status.onboard_control_sensors_health & sensors == 0
 
 
