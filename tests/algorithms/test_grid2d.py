@@ -197,6 +197,11 @@ def test_bad_map_files_through_the_cli(tmp_path, capsys):
     assert err.count("\n") == 1 and "cannot read grid map file" in err
     assert main(["grid", str(GRID / "wall.toml"), "--p0", "-1"]) == 2
     assert "--p0 must be a positive number" in capsys.readouterr().err
+    blocked = tmp_path / "file"
+    blocked.write_text("")
+    assert main(["grid", str(GRID / "wall.toml"), "--png", str(blocked / "map.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"cannot write {blocked / 'map.png'}" in err
 
 
 def test_cli_plans_flies_and_writes_png_and_json(tmp_path, capsys):

@@ -12,6 +12,7 @@ from algorithms.grid2d.flight import FlightResult, fly
 from algorithms.grid2d.grid_map import GridMap, load_grid_map
 from algorithms.grid2d.prediction import PlanPrediction, predict_plan
 from algorithms.grid2d.search import MAX_ITERATIONS, SearchResult, distance_to_goal, plan_grid
+from algorithms.plan_io import format_probability
 from daemon.errors import UserError
 from tools.commands._shared import write_json
 
@@ -54,7 +55,7 @@ def report(grid: GridMap, pred: PlanPrediction, search: SearchResult | None,
         f"P0 = {grid.prior_variance:g}, W = {grid.noise_variance:g}, gains {list(grid.gains)}",
         f"plan {pred.plan}: T = {final.steps} steps (shortest free path {shortest}"
         + (f", {extra} more to practice)" if extra else ")"),
-        f"predicted Phit = {100 * final.phit:.1f}%, cost T/(1-Phit) = {final.cost:.3f}",
+        f"predicted Phit = {format_probability(final.phit)}, cost T/(1-Phit) = {final.cost:.3f}",
     ]
     if search is not None:
         lines.append(f"search: {search.iterations} iterations in {search.seconds:.3f} s")
@@ -115,11 +116,10 @@ def run(args: argparse.Namespace) -> int:
     if args.png:
         from tools.plots.grid_plots import plot_grid_plan
 
-        title = (f"{grid.name}: {pred.plan}, predicted Phit {100 * pred.final.phit:.1f}%"
+        title = (f"{grid.name}: {pred.plan}, predicted Phit {format_probability(pred.final.phit)}"
                  + ("" if flights is None else f", measured {100 * flights.rate:.1f}% "
                     f"of {flights.runs} runs")
                  + f"\nP0 = {grid.prior_variance:g}, W = {grid.noise_variance:g}")
-        args.png.parent.mkdir(parents=True, exist_ok=True)
         plot_grid_plan(args.png, grid, pred, title, flights)
         print(f"wrote {args.png}")
     return 0

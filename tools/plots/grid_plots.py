@@ -9,26 +9,26 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.colors import ListedColormap
+from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.patches import Ellipse, Patch, Rectangle
+from matplotlib.patches import Circle, Ellipse, Patch, Rectangle
 
 from algorithms.grid2d.flight import FlightResult
 from algorithms.grid2d.grid_map import GridMap
 from algorithms.grid2d.prediction import PlanPrediction
+from tools.plots.plots import save
 
 SAMPLE_FLIGHTS = 10
 
 
 def plot_grid_plan(path: Path, grid: GridMap, pred: PlanPrediction, title: str,
-                   flights: FlightResult | None = None) -> None:
-    """The map, the plan with its 1-sd error ellipses, and up to 10 flown runs."""
-    fig, ax = plt.subplots(figsize=(7.5, 6.5))
+                   flights: FlightResult | None = None) -> Figure:
+    """The map, the plan with its 1-sd error ellipses, and up to 10 flown runs; the Figure."""
+    fig = Figure(figsize=(7.5, 6.5))
+    ax = fig.subplots()
     handles = []
     for x0, x1, y0, y1 in grid.walls:
         ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, color="0.55", zorder=1))
@@ -48,7 +48,7 @@ def plot_grid_plan(path: Path, grid: GridMap, pred: PlanPrediction, title: str,
                     Line2D([], [], ls=":", color="tab:red", label="Monte Carlo run, hit a wall")]
     ax.plot(cells[:, 0], cells[:, 1], "k-", marker="o", ms=3, lw=1.5, zorder=5)
     handles.append(Line2D([], [], color="k", marker="o", ms=3, label=f"plan {pred.plan}"))
-    robot = plt.Circle(grid.start, grid.robot_radius, color="tab:red", alpha=0.8, zorder=6)
+    robot = Circle(grid.start, grid.robot_radius, color="tab:red", alpha=0.8, zorder=6)
     ax.add_patch(robot)
     handles.append(Line2D([], [], ls="", marker="o", ms=10, color="tab:red", alpha=0.8,
                           label=f"robot at the start (radius {grid.robot_radius:g} m)"))
@@ -60,21 +60,19 @@ def plot_grid_plan(path: Path, grid: GridMap, pred: PlanPrediction, title: str,
     ax.set_aspect("equal")
     ax.set_xlabel("X (m)")
     ax.set_ylabel("Y (m)")
-    ax.set_title(title, fontsize=10)
-    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    return _finish(fig, ax, title, handles, path)
 
 
 def plot_practicing_map(path: Path, P0: np.ndarray, W: np.ndarray, condition: np.ndarray,
-                        planner: np.ndarray, example: tuple[float, float], title: str) -> None:
+                        planner: np.ndarray, example: tuple[float, float], title: str) -> Figure:
     """Where (5.26) (``condition``) and the planner (``planner``), both [i_P0, i_W] booleans,
-    choose the practicing plan; ``example`` marks one (P0, W) point."""
+    choose the practicing plan; ``example`` marks one (P0, W) point; the Figure."""
     classes = condition.astype(int) + 2 * planner.astype(int)
     colors = ["0.2", "tab:orange", "tab:purple", "white"]
     labels = ["neither practices (the shortest plan)", "(5.26) practices, the planner does not",
               "the planner practices, (5.26) does not", "both practice"]
-    fig, ax = plt.subplots(figsize=(7.5, 5.5))
+    fig = Figure(figsize=(7.5, 5.5))
+    ax = fig.subplots()
     ax.pcolormesh(W, P0, classes, cmap=ListedColormap(colors), vmin=-0.5, vmax=3.5,
                   shading="nearest", edgecolors="0.85", linewidth=0.2)
     handles = [Patch(fc=c, ec="0.5", label=f"{lab}: {int(np.sum(classes == k))} points")
@@ -86,7 +84,11 @@ def plot_practicing_map(path: Path, P0: np.ndarray, W: np.ndarray, condition: np
     ax.set_yscale("log")
     ax.set_xlabel("W, measurement noise variance")
     ax.set_ylabel("P0, prior gain variance")
+    return _finish(fig, ax, title, handles, path)
+
+
+def _finish(fig: Figure, ax: Axes, title: str, handles: list, path: Path) -> Figure:
+    """Title, the legend (one entry per drawn element) beside the axes, and the PNG."""
     ax.set_title(title, fontsize=10)
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    return save(fig, path)
