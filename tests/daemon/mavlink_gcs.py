@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import os
-import socket
 from collections import deque
 from collections.abc import AsyncIterator, Callable
 from typing import Any
@@ -22,13 +21,6 @@ from daemon.bus import Bus
 from daemon.mavlink_link import MavlinkConfig, MavlinkLink
 from daemon.parameters import ParameterStore
 from daemon.vehicle_commands import CommandChannel
-
-
-def free_udp_port() -> int:
-    """A UDP port on 127.0.0.1 nobody uses right now."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Gcs:

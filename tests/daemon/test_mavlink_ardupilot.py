@@ -12,7 +12,8 @@ from __future__ import annotations
 import math
 
 import pytest
-from mavlink_gcs import Gcs, free_udp_port, vehicle
+from loopback import free_udp_port
+from mavlink_gcs import Gcs, vehicle
 from pymavlink.dialects.v20 import common as mavlink
 
 from algorithms.scenario import load_scenario

@@ -11,7 +11,8 @@ import math
 
 import numpy as np
 import pytest
-from mavlink_gcs import Gcs, free_udp_port, vehicle
+from loopback import free_udp_port
+from mavlink_gcs import Gcs, vehicle
 from pymavlink.dialects.v20 import common as mavlink
 
 from daemon.mavlink_link import MavlinkConfig

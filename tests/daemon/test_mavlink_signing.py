@@ -6,7 +6,8 @@ import hashlib
 import os
 
 import pytest
-from mavlink_gcs import Gcs, free_udp_port, vehicle
+from loopback import free_udp_port
+from mavlink_gcs import Gcs, vehicle
 from pymavlink.dialects.v20 import common as mavlink
 
 from daemon.bus import Bus

@@ -12,10 +12,11 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from mavlink_gcs import Gcs, free_udp_port, vehicle
+from loopback import free_tcp_port, free_udp_port
+from mavlink_gcs import Gcs, vehicle
 from pymavlink.dialects.v20 import common as mavlink
 from test_mavlink_link import FENCE, MISSION, _mission, _upload, _waypoint
-from test_zenoh_link import client, free_tcp_port
+from test_zenoh_link import client
 
 from daemon.app import declare_topics
 from daemon.bus import Bus

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from mavlink_gcs import Gcs, free_udp_port
+from loopback import free_tcp_port, free_udp_port
+from mavlink_gcs import Gcs
 from pymavlink.dialects.v20 import common as mavlink
 
 from algorithms.scenario import load_scenario
@@ -40,13 +41,6 @@ from daemon.zenoh_link import ZenohConfig, ZenohLink, session_config
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _free_tcp_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 @pytest.mark.asyncio
 async def test_auto_is_refused_until_the_planner_has_warmed_up() -> None:
@@ -72,7 +66,7 @@ async def test_auto_is_refused_until_the_planner_has_warmed_up() -> None:
             await asyncio.sleep(0.05)
 
     channel = CommandChannel()
-    udp, tcp = free_udp_port(), _free_tcp_port()
+    udp, tcp = free_udp_port(), free_tcp_port()
     gcs = Gcs(udp)
     tasks = [asyncio.create_task(feed()),
              asyncio.create_task(GroundCommands(bus, channel, params, lambda: control).run()),

@@ -7,7 +7,6 @@ import itertools
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -15,6 +14,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from loopback import free_tcp_port
 from telemetry_boat import Boat
 
 from daemon.bus import Bus
@@ -33,12 +33,6 @@ from daemon.zenoh_link import ZenohConfig, ZenohLink, session_config
 
 BOAT = Path(__file__).with_name("telemetry_boat.py")
 
-
-def free_tcp_port() -> int:
-    """A TCP port on 127.0.0.1 nobody listens on right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def client(port: int) -> zenoh.Session:

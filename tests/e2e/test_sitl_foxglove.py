@@ -8,7 +8,6 @@ import asyncio
 import base64
 import json
 import signal
-import socket
 import struct
 import subprocess
 import sys
@@ -18,6 +17,7 @@ from pathlib import Path
 import pytest
 import websockets
 from foxglove_log import FOXGLOVE_SCHEMAS, message_class
+from loopback import free_tcp_port
 
 from daemon.foxglove_view import STANDARD_TOPICS
 from daemon.messages import TOPICS
@@ -28,11 +28,6 @@ ROOT = Path(__file__).resolve().parents[2]
 SUBPROTOCOL = "foxglove.sdk.v1"  # what foxglove-sdk 0.30's server accepts
 RECEIVED = ("/tf", "/usv/pose", "/usv/fix", "/usv/chart", "/usv/map", "state")
 
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 async def _listen(url: str, seconds: float) -> tuple[dict[int, dict], dict[str, list]]:
@@ -67,7 +62,7 @@ async def _listen(url: str, seconds: float) -> tuple[dict[int, dict], dict[str, 
 
 
 def test_foxglove_client_receives_the_live_topics(tmp_path) -> None:
-    port = _free_port()
+    port = free_tcp_port()
     proc = subprocess.Popen(
         [sys.executable, "-m", "tools.cli", "sitl", "--missions", "0", "--idle", "inf",
          "--foxglove", str(port), "--out", str(tmp_path / "out")],

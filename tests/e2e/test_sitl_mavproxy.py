@@ -35,7 +35,8 @@ CHART = [(1.6, -1.1), (3.2, -1.1), (3.2, 1.0), (1.6, 1.0)]
 EXTRA = [(2.0, 2.5), (2.6, 2.5), (2.6, 3.0), (2.0, 3.0)]
 ITEM = re.compile(r"^(\d+) (\d+) (-?[\d.]+) (-?[\d.]+) [-\d.]+ p1=([-\d.]+) p2=([-\d.]+)", re.M)
 sys.path.insert(0, str(ROOT / "tests" / "daemon"))
-from mavlink_gcs import free_udp_port, vehicle  # noqa: E402
+from loopback import free_udp_port  # noqa: E402
+from mavlink_gcs import vehicle  # noqa: E402
 
 
 def lat_lon(x: float, y: float) -> tuple[float, float]:
