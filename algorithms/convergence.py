@@ -182,29 +182,58 @@ class ConvergenceState:
     cov(R_ij, R_kl) (4.56); ``G`` (s d, s d) = sum_m (F X_m) (x) (F X_m) and ``H`` (s d, d) =
     sum_m (F X_m) xi_bar_m^T, the running sums of the cross-covariances (4.46) with every past
     sample, propagated to the present by the error's transition F (s the error's dimension,
-    X_m = Sigma_m C_m^T). Frozen arrays: picklable, shareable between a node and its children.
+    X_m = Sigma_m C_m^T). The four are read-only views of one frozen array ``packed`` (in that
+    order), which a leg's compiled update takes and returns whole: picklable, shareable
+    between a node and its children.
     """
 
     n: int
-    moment: np.ndarray
-    cov4: np.ndarray
-    G: np.ndarray
-    H: np.ndarray
+    packed: np.ndarray
+    d: int
+    s: int = N_ERROR
+
+    @property
+    def moment(self) -> np.ndarray:
+        return _views(self.packed, self.d, self.s)[0]
+
+    @property
+    def cov4(self) -> np.ndarray:
+        return _views(self.packed, self.d, self.s)[1]
+
+    @property
+    def G(self) -> np.ndarray:
+        return _views(self.packed, self.d, self.s)[2]
+
+    @property
+    def H(self) -> np.ndarray:
+        return _views(self.packed, self.d, self.s)[3]
+
+
+@njit(cache=True)
+def _views(packed: np.ndarray, d: int, s: int
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """moment, cov4, G and H as views of ``packed`` (``ConvergenceState``)."""
+    a, b, c = d * d, d * d + d ** 4, d * d + d ** 4 + (s * d) ** 2
+    return (packed[:a].reshape((d, d)), packed[a:b].reshape((d, d, d, d)),
+            packed[b:c].reshape((s * d, s * d)), packed[c:].reshape((s * d, d)))
+
+
+def _packed_size(d: int, s: int) -> int:
+    return d * d + d ** 4 + (s * d) ** 2 + s * d * d
 
 
 def start(problem: LearningProblem | int, error_dim: int = N_ERROR) -> ConvergenceState:
     """No learning data yet (d regressors, or the problem's)."""
     d = problem if isinstance(problem, int) else problem.xi_map.shape[0]
-    s = error_dim
-    return ConvergenceState(0, _frozen(np.zeros((d, d))), _frozen(np.zeros((d, d, d, d))),
-                            _frozen(np.zeros((s * d, s * d))), _frozen(np.zeros((s * d, d))))
+    return ConvergenceState(0, _frozen(np.zeros(_packed_size(d, error_dim))), d, error_dim)
 
 
 def propagate(state: ConvergenceState, F: np.ndarray) -> ConvergenceState:
     """The running sums carried through the error's transition F (s x s): e -> F e."""
-    G, H = state.G.copy(), state.H.copy()
+    packed = state.packed.copy()
+    _, _, G, H = _views(packed, state.d, state.s)
     _propagate(G, H, np.ascontiguousarray(F, dtype=float))
-    return ConvergenceState(state.n, state.moment, state.cov4, _frozen(G), _frozen(H))
+    return ConvergenceState(state.n, _readonly(packed), state.d, state.s)
 
 
 def add_sample(
@@ -219,21 +248,44 @@ def add_sample(
     theorem with V_nm = C F Sigma_m C_m^T (4.46) (``_add``).
     """
     C, mean, cov = (np.ascontiguousarray(x, dtype=float) for x in (C, mean, cov))
-    moment, cov4, G, H = (x.copy() for x in (state.moment, state.cov4, state.G, state.H))
+    packed = state.packed.copy()
     X = cov @ C.T
-    _add(moment, cov4, G, H, C, mean, C @ X, np.eye(cov.shape[0]), X)
-    return ConvergenceState(state.n + 1, _frozen(moment), _frozen(cov4), _frozen(G),
-                            _frozen(H))
+    _add(*_views(packed, state.d, state.s), C, mean, C @ X, np.eye(cov.shape[0]), X)
+    return ConvergenceState(state.n + 1, _readonly(packed), state.d, state.s)
 
 
 @njit(cache=True)
 def _propagate(G: np.ndarray, H: np.ndarray, F: np.ndarray) -> None:
     """G <- (F (x) I) G (F (x) I)^T, H <- (F (x) I) H in place (indices (alpha, k))."""
+    _propagate_into(G, H, F, np.empty(G.shape), np.empty(H.shape))
+
+
+@njit(cache=True)
+def _propagate_into(G: np.ndarray, H: np.ndarray, F: np.ndarray, T: np.ndarray,
+                    Hn: np.ndarray) -> None:
+    """``_propagate`` with the caller's scratch T (like G) and Hn (like H). G' = (F (x) I) G
+    (F (x) I)^T is (F (x) I) applied to the rows of ((F (x) I) G)^T, as G is symmetric: two
+    passes of whole-row updates; the result is symmetrised (rounding only)."""
     s = F.shape[0]
     d = G.shape[0] // s
     n = G.shape[0]
-    T = np.zeros((n, n))
-    Hn = np.zeros(H.shape)
+    _rows(F, G, T, d)
+    _rows(F, H, Hn, d)
+    H[:] = Hn
+    _rows(F, T.T.copy(), G, d)
+    for r in range(n):
+        for c in range(r + 1, n):
+            x = 0.5 * (G[r, c] + G[c, r])
+            G[r, c] = x
+            G[c, r] = x
+
+
+@njit(cache=True)
+def _rows(F: np.ndarray, X: np.ndarray, out: np.ndarray, d: int) -> None:
+    """out = (F (x) I_d) X: row al*d + k of out is sum_a F[al, a] X[a*d + k]."""
+    s = F.shape[0]
+    m = X.shape[1]
+    out[:] = 0.0
     for al in range(s):
         for a in range(s):
             f = F[al, a]
@@ -241,37 +293,33 @@ def _propagate(G: np.ndarray, H: np.ndarray, F: np.ndarray) -> None:
                 continue
             for k in range(d):
                 row, src = al * d + k, a * d + k
-                for c in range(n):
-                    T[row, c] += f * G[src, c]
-                for c in range(d):
-                    Hn[row, c] += f * H[src, c]
-    for r in range(n):  # G stays symmetric: the upper triangle, mirrored
-        for c in range(r, n):
-            be, l = c // d, c % d  # noqa: E741
-            total = 0.0
-            for b in range(s):
-                total += F[be, b] * T[r, b * d + l]
-            G[r, c] = total
-            G[c, r] = total
-    H[:] = Hn
+                for c in range(m):
+                    out[row, c] += f * X[src, c]
 
 
 @njit(cache=True)
 def _add(moment: np.ndarray, cov4: np.ndarray, G: np.ndarray, H: np.ndarray, Cx: np.ndarray,
          mean: np.ndarray, own: np.ndarray, F: np.ndarray, Y: np.ndarray) -> None:
+    """One sample in place (``_add_into`` with its own scratch)."""
+    d, s = Cx.shape
+    _add_into(moment, cov4, G, H, Cx, mean, own, F, Y, np.empty((d * d, s * d)),
+              np.empty((d, d, d, d)), np.empty((d, d, d)), np.empty(G.shape), np.empty(H.shape))
+
+
+@njit(cache=True)
+def _add_into(moment: np.ndarray, cov4: np.ndarray, G: np.ndarray, H: np.ndarray,
+              Cx: np.ndarray, mean: np.ndarray, own: np.ndarray, F: np.ndarray, Y: np.ndarray,
+              CG: np.ndarray, Q: np.ndarray, h: np.ndarray, T: np.ndarray, Hn: np.ndarray
+              ) -> None:
     """One sample in place. Its covariance with an earlier sample m is V_nm = Cx P_m, where
     the running sums hold P_m = cov(e_now, xi_m): Q[i,k,j,l] = sum_m V_ik V_jl and
     h[j,l,k] = sum_m V_jl mean_m,k, then the fourth moments of Isserlis' theorem with the
     sample's own covariance ``own``. Then the sums pass through F (e_now -> e_next) and gain
-    this sample's P = Y = cov(e_next, xi)."""
+    this sample's P = Y = cov(e_next, xi). CG, Q, h, T, Hn are scratch."""
     d, s = Cx.shape
-    M = own.copy()  # E[xi xi^T]
-    for i in range(d):
-        for k in range(d):
-            M[i, k] += mean[i] * mean[k]
-    # CG[(i,k), (be,l)] = sum_al Cx[i, al] G[(al,k), (be,l)]
     n = s * d
-    CG = np.zeros((d * d, n))
+    # CG[(i,k), (be,l)] = sum_al Cx[i, al] G[(al,k), (be,l)]
+    CG[:] = 0.0
     for i in range(d):
         for al in range(s):
             c = Cx[i, al]
@@ -280,8 +328,8 @@ def _add(moment: np.ndarray, cov4: np.ndarray, G: np.ndarray, H: np.ndarray, Cx:
             for k in range(d):
                 for col in range(n):
                     CG[i * d + k, col] += c * G[al * d + k, col]
-    Q = np.zeros((d, d, d, d))
-    h = np.zeros((d, d, d))
+    Q[:] = 0.0
+    h[:] = 0.0
     for j in range(d):
         for be in range(s):
             c = Cx[j, be]
@@ -299,8 +347,11 @@ def _add(moment: np.ndarray, cov4: np.ndarray, G: np.ndarray, H: np.ndarray, Cx:
         for j in range(i, d):
             for k in range(i, d):
                 for l in range(k if k > i else j, d):  # noqa: E741
-                    own4 = (M[i, k] * M[j, l] + M[i, l] * M[j, k]
-                            - 2.0 * mean[i] * mean[j] * mean[k] * mean[l])
+                    Mik = own[i, k] + mean[i] * mean[k]
+                    Mjl = own[j, l] + mean[j] * mean[l]
+                    Mil = own[i, l] + mean[i] * mean[l]
+                    Mjk = own[j, k] + mean[j] * mean[k]
+                    own4 = Mik * Mjl + Mil * Mjk - 2.0 * mean[i] * mean[j] * mean[k] * mean[l]
                     cross = (Q[i, k, j, l] + Q[i, l, j, k]
                              + mean[i] * (h[j, l, k] + h[j, k, l])
                              + mean[j] * (h[i, l, k] + h[i, k, l])
@@ -325,8 +376,8 @@ def _add(moment: np.ndarray, cov4: np.ndarray, G: np.ndarray, H: np.ndarray, Cx:
                                 cov4[l, k, j, i] += x
     for i in range(d):
         for k in range(d):
-            moment[i, k] += M[i, k]
-    _propagate(G, H, F)
+            moment[i, k] += own[i, k] + mean[i] * mean[k]
+    _propagate_into(G, H, F, T, Hn)
     for al in range(s):
         for k in range(d):
             y = Y[al, k]
@@ -458,6 +509,15 @@ def _covariances(moment: np.ndarray, cov4: np.ndarray, channel: np.ndarray,
     return cov, mean_inv * np.outer(factor, factor), mean_inv
 
 
+@njit(cache=True)
+def _packed_covariances(packed: np.ndarray, d: int, s: int, channel: np.ndarray,
+                        column: np.ndarray, info_prior: np.ndarray, P0: np.ndarray, n: int,
+                        block: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``_covariances`` of a packed state (``ConvergenceState``)."""
+    moment, cov4, _, _ = _views(packed, d, s)
+    return _covariances(moment, cov4, channel, column, info_prior, P0, n, block)
+
+
 @dataclass(frozen=True, eq=False)
 class ParameterPrediction:
     """Predicted covariance of the free parameters after n samples: correlated (4.54)-(4.55),
@@ -484,8 +544,8 @@ def parameter_covariance(state: ConvergenceState, problem: LearningProblem) -> P
     """P_N = W E[R^-1] per channel (4.34), here E[Lambda^-1] of the noise-scaled information
     Lambda = P0^-1 + R_xi (4.105), which is the same per channel and the learner's weighted
     least squares where channels share the wind parameters (``_covariances``)."""
-    cov, cov_iw, mean_inv = _covariances(
-        state.moment, state.cov4, problem.channel, problem.column, problem.info_prior,
+    cov, cov_iw, mean_inv = _packed_covariances(
+        state.packed, state.d, state.s, problem.channel, problem.column, problem.info_prior,
         problem.P0, state.n, problem.block_size)
     return ParameterPrediction(state.n, _readonly(cov), _readonly(cov_iw), _readonly(mean_inv))
 
@@ -560,19 +620,21 @@ def _mul(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
-def _leg(moment: np.ndarray, cov4: np.ndarray, G: np.ndarray, H: np.ndarray,
-         xi_map: np.ndarray, K: np.ndarray, nu_r: np.ndarray, tau_ff: np.ndarray, psi0: float,
-         interval: float, n: int, tau: np.ndarray, mean: np.ndarray, cov: np.ndarray,
-         trans: np.ndarray, keep: bool) -> tuple[np.ndarray, ...]:
-    """``advance_leg``: the sums after the leg's n samples (new arrays), and after each
-    sample if ``keep``. ``trans`` stacks the maneuver's Fbar, Qbar, Phi, Qhbar and F_end
-    (``_transitions``)."""
-    moment, cov4, G, H = moment.copy(), cov4.copy(), G.copy(), H.copy()
+def _leg(packed: np.ndarray, d: int, xi_map: np.ndarray, K: np.ndarray, nu_r: np.ndarray,
+         tau_ff: np.ndarray, psi0: float, interval: float, n: int, tau: np.ndarray,
+         mean: np.ndarray, cov: np.ndarray, trans: np.ndarray, keep: bool
+         ) -> tuple[np.ndarray, np.ndarray]:
+    """``advance_leg``: the packed sums after the leg's n samples (a new array), and after
+    each sample if ``keep`` (one row each). ``trans`` stacks the maneuver's Fbar, Qbar, Phi,
+    Qhbar and F_end (``_transitions``). One set of scratch arrays serves every sample."""
+    s = N_ERROR
+    out = packed.copy()
+    moment, cov4, G, H = _views(out, d, s)
     Fbar, Qbar, Phi, Qhbar, F_end = trans[0], trans[1], trans[2], trans[3], trans[4]
     FbarT = Fbar.T.copy()
-    kept = n if keep else 0
-    s_moment, s_cov4 = np.empty((kept, *moment.shape)), np.empty((kept, *cov4.shape))
-    s_G, s_H = np.empty((kept, *G.shape)), np.empty((kept, *H.shape))
+    samples = np.empty((n if keep else 0, out.shape[0]))
+    CG, Q, h = np.empty((d * d, s * d)), np.empty((d, d, d, d)), np.empty((d, d, d))
+    T, Hn = np.empty(G.shape), np.empty(H.shape)
     for i in range(n):
         t = i * interval
         S0 = _interpolate(tau, cov, t)
@@ -582,12 +644,12 @@ def _leg(moment: np.ndarray, cov4: np.ndarray, G: np.ndarray, H: np.ndarray,
         C, xi = _statistics(xi_map, K, nu_r, tau_ff, psi0 + nu_r[2] * (t + 0.5 * interval),
                             _interpolate(tau, mean, t + 0.5 * interval), S_mean)
         CT = C.T.copy()
-        _add(moment, cov4, G, H, _mul(C, Fbar), xi, _mul(C, _mul(S_mean, CT)), Phi,
-             _mul(Z, CT))
+        _add_into(moment, cov4, G, H, _mul(C, Fbar), xi, _mul(C, _mul(S_mean, CT)), Phi,
+                  _mul(Z, CT), CG, Q, h, T, Hn)
         if keep:
-            s_moment[i], s_cov4[i], s_G[i], s_H[i] = moment, cov4, G, H
-    _propagate(G, H, F_end)
-    return moment, cov4, G, H, s_moment, s_cov4, s_G, s_H
+            samples[i] = out
+    _propagate_into(G, H, F_end, T, Hn)
+    return out, samples
 
 
 def _transitions(dyn: ManeuverDynamics, m: Maneuver, interval: float
@@ -663,13 +725,14 @@ def advance_leg(
     interval = problem.interval
     ends, trans = _transitions(dyn, m, interval)
     n = len(ends)
-    out = _leg(state.moment, state.cov4, state.G, state.H, problem.xi_map, ctrl.K, m.nu_r,
-               ctrl.tau_ff, float(m.start[2]), interval, n, np.ascontiguousarray(tau, dtype=float),
-               np.ascontiguousarray(mean, dtype=float), np.ascontiguousarray(cov, dtype=float),
-               trans, keep_samples)
-    states = tuple(ConvergenceState(state.n + i + 1, *(_readonly(x[i]) for x in out[4:]))
-                   for i in range(len(out[4])))
-    end = ConvergenceState(state.n + n, *(_readonly(x) for x in out[:4]))
+    packed, samples = _leg(state.packed, state.d, problem.xi_map, ctrl.K, m.nu_r, ctrl.tau_ff,
+                           float(m.start[2]), interval, n,
+                           np.ascontiguousarray(tau, dtype=float),
+                           np.ascontiguousarray(mean, dtype=float),
+                           np.ascontiguousarray(cov, dtype=float), trans, keep_samples)
+    states = tuple(ConvergenceState(state.n + i + 1, _readonly(row), state.d, state.s)
+                   for i, row in enumerate(samples))
+    end = ConvergenceState(state.n + n, _readonly(packed), state.d, state.s)
     return LegConvergence(ends, states, end)
 
 
