@@ -11,8 +11,12 @@ correlated prediction within 15% of the measured sd after the first 5 samples, a
 than inverse-Wishart wherever N <= 20. The same with the prior variances x100, and a plan
 with the wind parameters free (scenarios/wind_circle.toml).
 
+``--drag S`` scales the plant's quadratic drag (default 1, the plant as built): it is model
+error the learner's linear model cannot represent, which spreads the estimated a11 with each
+run's speed; at 0 the learner's model class contains the plant.
+
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/convergence_fig48.py [--runs 10000] \\
-        [--png-dir DIR]
+        [--drag 1] [--png-dir DIR]
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from algorithms.error_stats import plan_controllers
 from algorithms.plan_io import format_plan, read_plan_argument
 from algorithms.scenario import load_scenario
 from sim.convergence_runs import MeasuredConvergence, measure_convergence, sample_points
+from sim.plant import with_drag
 from tools.commands._shared import parse_learn, prior_of
 from tools.commands.predict import plan_convergence
 from tools.learning_runs import sitl_learning_runs
@@ -55,7 +60,8 @@ def printed_rows(t: np.ndarray, end: np.ndarray) -> list[int]:
 
 
 def run_case(title: str, scenario_name: str, plan_text: str, variances: dict[str, float],
-             runs: int, seed: int, data_cache: dict, png_dir: Path | None) -> bool:
+             runs: int, seed: int, data_cache: dict, png_dir: Path | None,
+             drag: float = 1.0) -> bool:
     """Print one table and its checks; True when both checks hold."""
     sc = load_scenario(ROOT / "scenarios" / f"{scenario_name}.toml")
     start_letter, items, start = read_plan_argument(plan_text)
@@ -68,9 +74,11 @@ def run_case(title: str, scenario_name: str, plan_text: str, variances: dict[str
     key = (scenario_name, plan_text)
     if key not in data_cache:
         t0 = time.perf_counter()
-        data_cache[key] = sitl_learning_runs(plan, plan_controllers(vessel, plan), vessel,
-                                             vessel.W_s, runs=runs, rate_hz=1.0, seed=seed)
-        print(f"[{runs} plant runs of {format_plan(plan)}: {time.perf_counter() - t0:.1f} s]")
+        data_cache[key] = sitl_learning_runs(plan, plan_controllers(vessel, plan),
+                                             with_drag(vessel, drag), vessel.W_s, runs=runs,
+                                             rate_hz=1.0, seed=seed)
+        print(f"[{runs} plant runs of {format_plan(plan)}, quadratic drag x{drag:g}: "
+              f"{time.perf_counter() - t0:.1f} s]")
     free, P0 = prior_of(parse_learn(learn))
     rows = printed_rows(pred.t, pred.maneuver_end)
     points = sample_points(pred)
@@ -126,10 +134,14 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=10_000)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--png-dir", type=Path)
+    parser.add_argument("--drag", type=float, default=1.0,
+                        help="scale of the plant's quadratic drag (default 1; 0: none)")
     args = parser.parse_args()
+    if not (args.drag >= 0.0):
+        parser.error(f"--drag must be a scale >= 0, got {args.drag}")
     cache: dict = {}
     for case in CASES:
-        run_case(*case, args.runs, args.seed, cache, args.png_dir)
+        run_case(*case, args.runs, args.seed, cache, args.png_dir, args.drag)
 
 
 if __name__ == "__main__":
