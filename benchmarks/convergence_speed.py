@@ -30,13 +30,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def fastest(fn, loops: int, repeat: int) -> float:
-    """Seconds per call, the fastest of ``repeat`` runs of ``loops`` calls."""
+    """CPU seconds per call (this process only: the machine is shared), the fastest of
+    ``repeat`` runs of ``loops`` calls."""
     best = np.inf
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(loops):
             fn()
-        best = min(best, (time.perf_counter() - t0) / loops)
+        best = min(best, (time.process_time() - t0) / loops)
     return best
 
 
