@@ -20,7 +20,8 @@ Correlation (4.46). Between two samples the error evolves by the closed loop,
 e0(t_n) = F e0(t_m) + noise with F = e^{A0 (t_n - t_m)} (and the termination map of 3.6.6 at
 a maneuver's end), so cov(phi_n, phi_m) = C_n F Sigma0_m C_m^T: (4.46)'s a^{i-j} Sigma_j with
 the exact filter of the closed loop, where (4.101)-(4.103) approximate it in phi space by a
-pseudo-inverse (INDEX.md: surge 0.9635 against a true one-step correlation of 0.880).
+pseudo-inverse (the thesis notes, ../shared/thesis/INDEX.md: surge 0.9635 against a true
+one-step correlation of 0.880).
 The learner's regressors are interval means, so a sample's e0 is the mean error over its
 interval: Fbar e0(start) + noise, whose covariance with the past goes through Fbar
 (``advance_leg``).
@@ -29,8 +30,8 @@ cov(R_a, R_b) (4.56)-(4.57). For Gaussian data the fourth moments are exact (Iss
 cov(phi_n,i phi_n,j, phi_m,k phi_m,l) = [(V + M) (x) (V + M) - M (x) M](I + P) with
 V = cov(phi_n, phi_m), M = phi_bar_n phi_bar_m^T. The double sum over samples is carried by
 two running sums propagated sample to sample (``add_sample``), which is (4.56)'s sum without
-its slowly-varying step (4.90): INDEX.md finds that step 28-42% off from a non-stationary
-start, such as every start from rest and every trim switch.
+its slowly-varying step (4.90): the thesis notes find that step 28-42% off from a
+non-stationary start, such as every start from rest and every trim switch.
 
 E[R^-1] (4.54)-(4.55), (4.78)-(4.84). The second-order Taylor series of the inverse in the
 m(m+1)/2 distinct elements of R about E[R], with the Hessians of 4.3.8 (``inverse_hessians``),

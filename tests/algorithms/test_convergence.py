@@ -65,7 +65,7 @@ def test_scalar_correlated_case_against_a_direct_monte_carlo_of_R_inverse():
 
 def test_cross_moments_of_a_two_dimensional_correlated_system_against_monte_carlo():
     """cov(R_a, R_b) of (4.56) for m = 2 with a non-symmetric filter a (the dlyap trap of
-    INDEX.md): every element within 3% of a Monte Carlo."""
+    the thesis notes, ../shared/thesis/INDEX.md): every element within 3% of a Monte Carlo."""
     a = np.array([[0.8, 0.15], [-0.1, 0.6]])
     b, W, N = np.array([0.1, -0.05]), np.array([[0.02, 0.005], [0.005, 0.01]]), 25
     state, mean, cov = start(2, error_dim=2), np.zeros(2), np.zeros((2, 2))
