@@ -58,6 +58,7 @@ from algorithms.maneuvers import (
     trim_library,
 )
 from algorithms.model import VesselModel
+from algorithms.model_uncertainty import ModelUncertainty
 from algorithms.obstacles import Footprint, ObstacleMap
 from algorithms.saturation import Saturation, predicted_saturation, probability_outside
 from algorithms.scenario import Scenario
@@ -113,6 +114,11 @@ class PlanningProblem:
     """Keep only the cheapest node per search cell (``_Search.cells``); False searches as
     Algorithm 8 is written, every node kept (the same plans on every scenario, 1.4-1.9x
     the iterations)."""
+    uncertainty: ModelUncertainty | None = None
+    """Free parameters with their prior covariance about the vessel's values: Phit then
+    includes model uncertainty by Gauss-Hermite quadrature, with the learning the plan
+    itself predicts (Algorithm 11, ``algorithms.model_uncertainty``). None: the model is
+    known (Algorithm 8)."""
 
     def __post_init__(self) -> None:
         if self.start_letter not in TRIM_GRID:
@@ -179,6 +185,14 @@ class PlanResult:
     bound: float = 1.0
     """The plan's cost over a lower bound of the least cost: 1 when the search proved the
     plan the cheapest, more when a ``Termination`` stopped it first."""
+    phit_known: float | None = None
+    """With model uncertainty: the chosen plan's Phit were the model known (Algorithm 7 on
+    the estimate alone); None without."""
+    parameter_sd: dict[str, float] = field(default_factory=dict)
+    """Each free parameter's predicted standard deviation at the plan's end."""
+    unstable_points: int = 0
+    """Quadrature points whose true closed loop is unstable somewhere on the plan (counted
+    as collisions)."""
 
 
 COMPLETION_TRIES = 20

@@ -80,6 +80,7 @@ def run_plan(
     count_above: float | None = None,
     executor_thrust_max: float | None = None,
     progress: Callable[[float], None] | None = None,
+    betas: np.ndarray | None = None,
 ) -> MonteCarloResult:
     """Run ``plan`` ``runs`` times on the plant ``truth``; sample e0 at (maneuver, tau) points.
 
@@ -93,11 +94,16 @@ def run_plan(
     executor paces the reference by ``executor_thrust_max`` (default: the truth's limit,
     as the daemon's executor does by its vessel's; ``inf`` runs it at the plan's rate).
     ``progress`` is called every control period with the simulated time (s).
+    ``betas`` (runs, 10) gives each run its own true parameter vector (``parameter_draws``)
+    in place of ``truth.beta``; the plant's noise, nonlinear terms and limits stay the
+    truth's, and the controllers stay as given (designed on the estimate).
     """
     start = time.perf_counter()
     sample_k, sample_tau = (np.asarray(x) for x in samples)
     n_samples = len(sample_k)
-    plant = Plant(truth, np.random.default_rng(seed), dt=dt)
+    if betas is not None and np.shape(betas) != (runs, len(truth.beta)):
+        raise ValueError(f"betas must be (runs, {len(truth.beta)}), got {np.shape(betas)}")
+    plant = Plant(truth, np.random.default_rng(seed), dt=dt, betas=betas)
     state = PlantState.at(runs, plan.start, plan.start_nu)
     pace_limit = truth.limits.thrust_max if executor_thrust_max is None else executor_thrust_max
     ex = PlanExecutor(plan, controllers, runs, float(pace_limit))
@@ -177,3 +183,14 @@ def run_plan(
         first_contact=first_contact,
         durations=durations,
     )
+
+
+def parameter_draws(beta: np.ndarray, free: np.ndarray, P: np.ndarray, runs: int,
+                    rng: np.random.Generator) -> np.ndarray:
+    """``runs`` true parameter vectors (runs, 10): ``beta`` with its free entries (mask (10,))
+    drawn from N(beta_free, P) (P the free block's covariance), the rest as given: the model
+    uncertainty the integrated planner integrates over (thesis 5.3)."""
+    out = np.tile(np.asarray(beta, dtype=float), (runs, 1))
+    free = np.asarray(free, dtype=bool)
+    out[:, free] = rng.multivariate_normal(out[0, free], np.asarray(P, dtype=float), size=runs)
+    return out

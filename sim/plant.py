@@ -50,11 +50,27 @@ def nonlinear_terms(model: VesselModel, nu: np.ndarray) -> np.ndarray:
     return out
 
 
+def linear_rates(beta: np.ndarray, nu: np.ndarray, force: np.ndarray, psi: np.ndarray
+                 ) -> np.ndarray:
+    """a nu + b tau + f(psi) of (4.2) with each run's own parameter vector (beta (n, 10))."""
+    a11, b1, a22, a23, b2, a32, a33, b3, fU, fV = beta.T
+    u, v, r = nu.T
+    c, s = np.cos(psi), np.sin(psi)
+    return np.stack([a11 * u + b1 * force[:, 0] + fU * c + fV * s,
+                     a22 * v + a23 * r + b2 * force[:, 1] - fU * s + fV * c,
+                     a32 * v + a33 * r + b3 * force[:, 1]], axis=-1)
+
+
 def derivatives(
-    model: VesselModel, nu: np.ndarray, eta: np.ndarray, force: np.ndarray
+    model: VesselModel, nu: np.ndarray, eta: np.ndarray, force: np.ndarray,
+    beta: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(nu_dot, eta_dot) of the noise-free plant for a batch of states and applied forces."""
-    nu_dot = nu @ model.a.T + force @ model.b.T + f_body(model.beta, eta[:, 2])
+    """(nu_dot, eta_dot) of the noise-free plant for a batch of states and applied forces;
+    ``beta`` (n, 10) gives each run its own linear model instead of the model's."""
+    if beta is None:
+        nu_dot = nu @ model.a.T + force @ model.b.T + f_body(model.beta, eta[:, 2])
+    else:
+        nu_dot = linear_rates(beta, nu, force, eta[:, 2])
     nu_dot += nonlinear_terms(model, nu)
     c, s = np.cos(eta[:, 2]), np.sin(eta[:, 2])
     u, v = nu[:, 0], nu[:, 1]
@@ -84,8 +100,11 @@ class PlantState:
 class Plant:
     """The true vessel: applies commanded forces through the thruster and integrates."""
 
-    def __init__(self, model: VesselModel, rng: np.random.Generator, *, dt: float = 0.02) -> None:
+    def __init__(self, model: VesselModel, rng: np.random.Generator, *, dt: float = 0.02,
+                 betas: np.ndarray | None = None) -> None:
+        """``betas`` (runs, 10): each run's true parameter vector (default: the model's)."""
         self.model = model
+        self.betas = None if betas is None else np.asarray(betas, dtype=float)
         self.rng = rng
         self.dt = dt
         self._noise_chol = np.linalg.cholesky(model.W_nu + 1e-300 * np.eye(3))
@@ -103,9 +122,9 @@ class Plant:
         """Advance every run by dt under the applied force, in place."""
         dt = self.dt
         noise = self.rng.standard_normal(state.nu.shape) @ self._noise_chol.T * np.sqrt(dt)
-        k1n, k1e = derivatives(self.model, state.nu, state.eta, force)
+        k1n, k1e = derivatives(self.model, state.nu, state.eta, force, self.betas)
         nu_p = state.nu + dt * k1n + noise
         eta_p = state.eta + dt * k1e
-        k2n, k2e = derivatives(self.model, nu_p, eta_p, force)
+        k2n, k2e = derivatives(self.model, nu_p, eta_p, force, self.betas)
         state.nu = state.nu + 0.5 * dt * (k1n + k2n) + noise
         state.eta = state.eta + 0.5 * dt * (k1e + k2e)
