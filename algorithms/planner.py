@@ -58,7 +58,16 @@ from algorithms.maneuvers import (
     trim_library,
 )
 from algorithms.model import VesselModel
-from algorithms.model_uncertainty import ModelUncertainty
+from algorithms.model_uncertainty import (
+    ModelUncertainty,
+    PlanRisk,
+    RiskModel,
+    RiskState,
+    advance,
+    initial_state,
+    plan_risk,
+    risk_model,
+)
 from algorithms.obstacles import Footprint, ObstacleMap
 from algorithms.saturation import Saturation, predicted_saturation, probability_outside
 from algorithms.scenario import Scenario
@@ -193,6 +202,8 @@ class PlanResult:
     unstable_points: int = 0
     """Quadrature points whose true closed loop is unstable somewhere on the plan (counted
     as collisions)."""
+    risk: PlanRisk | None = None
+    """With model uncertainty: the chosen plan's per-point statistics."""
 
 
 COMPLETION_TRIES = 20
@@ -234,6 +245,9 @@ class _Node:
     T: float
     T_cost: float
     log_clear: float
+    risk: RiskState | None = None
+    """With model uncertainty: the per-point state (``model_uncertainty.advance``); then
+    mean and cov are the nominal, ungated error and log_clear that of the weighted sum."""
 
     def cost(self, time_only: bool, p_goal: float = 1.0) -> float:
         """T / ((1 - Phit) p_goal); p_goal 1 for a plan that goes on."""
@@ -272,6 +286,7 @@ class _Search:
     trim_steps: np.ndarray = field(init=False)
     trim_nus: dict[str, tuple[float, ...]] = field(init=False)
     hull_corners: np.ndarray = field(init=False)
+    risk: RiskModel | None = field(init=False)
     _unique: Iterator[int] = field(init=False, default_factory=itertools.count)
 
     def __post_init__(self) -> None:
@@ -296,6 +311,22 @@ class _Search:
                                     for trim in self.trims.values()])
         self.trim_nus = {letter: tuple(trim.nu.tolist()) for letter, trim in self.trims.items()}
         self.hull_corners = p.footprint.corners(np.zeros(3))[0]  # in the hull's own frame
+        self.risk = None if p.uncertainty is None or self.time_only else risk_model(
+            p.vessel, p.uncertainty, max_step=p.max_step, max_mean_heading=MAX_MEAN_HEADING)
+
+    def goal_probability(self, node: _Node) -> float:
+        """P_goal of a node's end (``goal_probability``); with model uncertainty that of the
+        runs that cleared every gate, sum_j w_j P(clear)_j P_goal,j / sum_j w_j P(clear)_j,
+        so that (1 - Phit) P_goal is the weighted sum of each point's success."""
+        p, risk = self.problem, node.risk
+        if risk is None:
+            return goal_probability(node.pose, node.mean, node.cov, p.goal, p.success_radius)
+        clear = self.risk.w * np.exp(risk.log_clear)
+        if not clear.sum() > 0.0:
+            return 0.0
+        each = [goal_probability(node.pose, mean, cov, p.goal, p.success_radius)
+                for mean, cov, c in zip(risk.mean, risk.cov, clear, strict=True) if c > 0.0]
+        return float(np.dot(clear[clear > 0.0], each) / clear.sum())
 
     def candidates(self, node: _Node) -> tuple[list[str | Approach], np.ndarray, np.ndarray]:
         """The children of a node before their maneuvers are built (``maneuvers``): each a
@@ -375,6 +406,8 @@ class _Search:
         predicted mean error leaves the small-error domain the prediction rests on, or as
         soon as the survival probability so far puts its cost T / (1 - Phit) at g_max or
         above (Phit only grows along the legs)."""
+        if self.risk is not None:
+            return self.uncertain_child(parent_id, parent, ms, end, g_max)
         p = self.problem
         mean, cov, nu, T = parent.mean, parent.cov, parent.nu, parent.T
         T_cost, log_clear = parent.T_cost, parent.log_clear
@@ -403,6 +436,32 @@ class _Search:
             T_cost += (p.cw if m.letter == "w" else 1.0) * m.duration
         end = _end(ms[-1]) if end is None else end
         return _Node(parent_id, ms, end, nu, mean, cov, T, T_cost, log_clear)
+
+    def uncertain_child(self, parent_id: int, parent: _Node, ms: tuple[Maneuver, ...],
+                        end: np.ndarray | None = None, g_max: float = math.inf
+                        ) -> _Node | None:
+        """``child`` with model uncertainty (Algorithm 11, steps 6-9): each maneuver
+        advances every quadrature point, the nominal statistics and the convergence
+        prediction (``model_uncertainty.advance``); Phit = 1 - sum_j w_j P(no hit)_j, which
+        only grows along the legs, so the bound of ``child`` holds."""
+        p, risk = self.problem, parent.risk
+        nu, T, T_cost = parent.nu, parent.T, parent.T_cost
+        T_end = T_cost + sum((p.cw if m.letter == "w" else 1.0) * m.duration for m in ms)
+        floor = math.log(T_end / g_max) - 1e-9 if 0.0 < g_max < math.inf else -math.inf
+        for m in ms:
+            try:
+                risk = advance(self.risk, risk, m, self.controllers[m.letter],
+                               self.dyn[m.letter], nu, start_time=T, dt_obs=self.dt_obs,
+                               obstacles=self.obstacles, footprint=p.footprint)[0]
+            except (ValueError, np.linalg.LinAlgError):
+                return None
+            if not risk.total_log_clear >= floor:
+                return None
+            nu, T = m.nu_r, T + m.duration
+            T_cost += (p.cw if m.letter == "w" else 1.0) * m.duration
+        end = _end(ms[-1]) if end is None else end
+        return _Node(parent_id, ms, end, nu, risk.nominal_mean, risk.nominal_cov, T, T_cost,
+                     risk.total_log_clear, risk)
 
 
 @njit(cache=True)
@@ -494,7 +553,8 @@ def plan(problem: PlanningProblem, *, time_only: bool = False,
                           "and the goal for a hull of this width")
     start_nu = search.trims[problem.start_letter].nu
     nodes = [_Node(-1, (), np.asarray(problem.start, float), start_nu, np.zeros(6),
-                   np.zeros((6, 6)), 0.0, 0.0, 0.0)]
+                   np.zeros((6, 6)), 0.0, 0.0, 0.0,
+                   None if search.risk is None else initial_state(search.risk))]
     pending: list[tuple[int, str | Approach, float, np.ndarray, float, tuple]] = []
     cells: list[tuple] = [()]  # each node's search cell (the start's is never looked up)
     queue: list[tuple[float, int, int, int]] = [(h0, 0, _NODE, 0)]
@@ -528,8 +588,7 @@ def plan(problem: PlanningProblem, *, time_only: bool = False,
             tree.append(path)
             k = len(nodes) - 1
             if np.hypot(*(node.pose[:2] - goal)) <= problem.goal_tolerance:
-                p_goals[k] = 1.0 if time_only else goal_probability(
-                    node.pose, node.mean, node.cov, problem.goal, problem.success_radius)
+                p_goals[k] = 1.0 if time_only else search.goal_probability(node)
                 terminal = node.cost(time_only, p_goals[k])
                 if math.isfinite(terminal):  # before its _NODE entry at equal f
                     heapq.heappush(queue, (terminal, next(order), _GOAL, k))
@@ -585,8 +644,7 @@ def _best_so_far(search: _Search, nodes: list[_Node], incumbent: int,
             if n is None:
                 continue
             node = n[0]
-            p_goal = 1.0 if time_only else goal_probability(
-                node.pose, node.mean, node.cov, p.goal, p.success_radius)
+            p_goal = 1.0 if time_only else search.goal_probability(node)
             if math.isfinite(node.cost(time_only, p_goal)):
                 nodes.append(node)
                 tree.append(n[1])
@@ -624,6 +682,18 @@ def _result(search: _Search, nodes: list[_Node], i: int, iterations: int,
         p_goal = goal_probability(prediction.ref_pose[-1], prediction.mean[-1],
                                   prediction.cov[-1], p.goal, p.success_radius)
     saturation = predicted_saturation(prediction, controllers, p.vessel.limits.thrust_max)
+    uncertain = {}
+    if search.risk is not None:
+        uncertain = {
+            "phit_known": plan_collision_probability(
+                chosen, p.vessel, search.obstacles, p.footprint, dt_obs=search.dt_obs,
+                controllers=controllers),
+            "parameter_sd": node.risk.parameter_sd(search.risk),
+            "unstable_points": int(node.risk.unstable.sum()),
+            "risk": plan_risk(chosen, search.risk, search.obstacles, p.footprint,
+                              dt_obs=search.dt_obs, controllers=controllers,
+                              dynamics=tuple(search.dyn[m.letter] for m in chosen.maneuvers)),
+        }
     return PlanResult(
         plan=chosen,
         duration=chosen.duration,
@@ -637,6 +707,7 @@ def _result(search: _Search, nodes: list[_Node], i: int, iterations: int,
         time_only=search.time_only,
         saturation=saturation,
         p_goal=p_goal,
+        **uncertain,
     )
 
 
