@@ -438,7 +438,8 @@ class PlanRisk:
     (N, m), Phit_j, whether its true loop went unstable or its prediction left the model's
     domain (both counted as collisions), its free parameters at each maneuver (K, N, m),
     the predicted sd of each free parameter at each maneuver's start and at the plan's end
-    (K + 1, m), and each point's predicted mean pose (N, S, 3) at the samples ``t`` (S,)."""
+    (K + 1, m), and each point's predicted mean pose (N, S, 3) at the samples ``t`` (S,),
+    whose reference poses are ``ref_pose`` (S, 3)."""
 
     names: tuple[str, ...]
     p_hit: float
@@ -451,6 +452,7 @@ class PlanRisk:
     parameter_sd: np.ndarray
     t: np.ndarray
     mean_pose: np.ndarray
+    ref_pose: np.ndarray
 
     def to_json(self) -> dict:
         """The per-point statistics as JSON-ready lists."""
@@ -475,7 +477,7 @@ def plan_risk(plan: Plan, model: RiskModel, obstacles: ObstacleMap, footprint: F
     estimate, and their nominal dynamics), as the planner evaluates it."""
     state = initial_state(model)
     prev_nu = plan.start_nu
-    betas, sds, t, poses = [], [np.sqrt(np.diag(state.P))], [], []
+    betas, sds, t, poses, refs = [], [np.sqrt(np.diag(state.P))], [], [], []
     free = model.free
     for m, t0, ctrl, dyn in zip(plan.maneuvers, plan.starts, controllers, dynamics,
                                 strict=True):
@@ -490,8 +492,10 @@ def plan_risk(plan: Plan, model: RiskModel, obstacles: ObstacleMap, footprint: F
         poses.append(ref + np.stack([c * ex - s * ey, s * ex + c * ey, leg.mean[..., HEADING]],
                                     axis=-1))
         t.append(t0 + leg.tau)
+        refs.append(ref)
     return PlanRisk(
         names=model.uncertainty.names, p_hit=float(-math.expm1(state.total_log_clear)),
         weights=model.w, nodes=model.x, p_hit_points=-np.expm1(state.log_clear),
         unstable=state.unstable, lost=state.lost, betas=np.array(betas),
-        parameter_sd=np.array(sds), t=np.concatenate(t), mean_pose=np.concatenate(poses, axis=1))
+        parameter_sd=np.array(sds), t=np.concatenate(t), mean_pose=np.concatenate(poses, axis=1),
+        ref_pose=np.concatenate(refs))

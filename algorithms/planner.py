@@ -711,16 +711,19 @@ def _result(search: _Search, nodes: list[_Node], i: int, iterations: int,
     )
 
 
-def warm_up() -> float:
+def warm_up(uncertainty: bool = False) -> float:
     """Plan a small problem so that the compiled kernels (``algorithms.gate_kernel``,
-    ``algorithms.error_flow``, ``algorithms.hull_geometry``) are loaded from numba's cache,
-    or compiled into it (20 s or more without one), before a mission waits on them;
-    returns the seconds it took."""
+    ``algorithms.error_flow``, ``algorithms.hull_geometry``, and with ``uncertainty`` those
+    of ``algorithms.model_uncertainty`` and ``algorithms.convergence``) are loaded from
+    numba's cache, or compiled into it (20 s or more without one), before a mission waits on
+    them; returns the seconds it took."""
     from algorithms.model import load_vessel
 
     t0 = time.perf_counter()
     block = Polygon([(1.0, -0.8), (1.6, -0.8), (1.6, -0.3), (1.0, -0.3)])
     plan(PlanningProblem(vessel=load_vessel("icebreaker"), start=np.zeros(3),
                          start_letter="e", goal=(3.0, 0.0), goal_tolerance=0.5,
-                         obstacles=(block,), U=0.15, R=math.radians(9.0), trim_duration=5.0))
+                         obstacles=(block,), U=0.15, R=math.radians(9.0), trim_duration=5.0,
+                         uncertainty=ModelUncertainty(("b3",), np.array([[1e-4]]))
+                         if uncertainty else None))
     return time.perf_counter() - t0
