@@ -344,7 +344,9 @@ class RiskState:
         """The points' true closed loops under ``ctrl`` at this state's P (cached)."""
         out = self.cache.get(id(ctrl))
         if out is None:
-            out = point_dynamics(model.vessel, model.betas(self.P), ctrl, _noise(model),
+            if "betas" not in self.cache:
+                self.cache["betas"] = model.betas(self.P)
+            out = point_dynamics(model.vessel, self.cache["betas"], ctrl, _noise(model),
                                  model.max_step)
             self.cache[id(ctrl)] = (out, ctrl)  # the controller kept alive with its id
             return out

@@ -4,27 +4,39 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 from scipy.linalg import expm
+from shapely.geometry import Polygon
 
 from algorithms.collision import plan_collision_probability
 from algorithms.control import closed_loop_matrix
-from algorithms.model import PARAM_INDEX
+from algorithms.model import PARAM_INDEX, load_vessel
 from algorithms.model_uncertainty import (
     ModelUncertainty,
     _expm,
     hermite_rule,
+    initial_state,
     parameter_points,
     plan_risk,
     point_dynamics,
 )
 from algorithms.plan_io import format_plan, parse_plan
-from algorithms.planner import PlanningProblem, _Search, plan
+from algorithms.planner import PlanningProblem, _Node, _Search, plan
 from algorithms.scenario import load_scenario
 
 SCENARIO = load_scenario("scenarios/eccbaw.toml")
+BLOCK = Polygon([(1.0, -0.8), (1.6, -0.8), (1.6, -0.3), (1.0, -0.3)])
+
+
+def _small(vessel=None, **kw) -> PlanningProblem:
+    """A block beside the way to a goal 3 m ahead (plans in a few dozen iterations)."""
+    return PlanningProblem(vessel=load_vessel() if vessel is None else vessel,
+                           start=np.zeros(3), start_letter="e", goal=(3.0, 0.0),
+                           goal_tolerance=0.4, obstacles=(BLOCK,), U=0.15,
+                           R=math.radians(9.0), trim_duration=5.0, **kw)
 
 
 def _normal_moment(k: int) -> float:
@@ -121,8 +133,8 @@ def test_one_point_is_the_known_model(search):
                                        controllers=ctrls)
     assert risk.p_hit == pytest.approx(known, rel=1e-12)
     u = ModelUncertainty(("b3",), np.array([[0.01**2]]), order=1)
-    one = plan(PlanningProblem.from_scenario(SCENARIO, uncertainty=u))
-    base = plan(PlanningProblem.from_scenario(SCENARIO))
+    one = plan(_small(uncertainty=u))
+    base = plan(_small())
     assert format_plan(one.plan) == format_plan(base.plan)
     assert one.p_hit == pytest.approx(base.p_hit, rel=1e-12)
     assert one.phit_known == pytest.approx(base.p_hit, rel=1e-12)
@@ -156,3 +168,34 @@ def test_names_are_kept_in_the_order_of_beta():
     assert u.names == ("a11", "b3")
     np.testing.assert_array_equal(u.covariance, [[9.0, 1.0], [1.0, 4.0]])
     assert u.free[PARAM_INDEX["a11"]] and u.free[PARAM_INDEX["b3"]] and u.free.sum() == 2
+
+
+def _evaluated(problem: PlanningProblem, p) -> tuple[float, float]:
+    """(cost, Phit) of plan p as the integrated planner scores it, maneuver by maneuver."""
+    s = _Search(problem, False)
+    node = _Node(-1, (), problem.start, s.trims[problem.start_letter].nu, np.zeros(6),
+                 np.zeros((6, 6)), 0.0, 0.0, 0.0, initial_state(s.risk))
+    for m in p.maneuvers:
+        node = s.uncertain_child(0, node, (m,))
+    return node.cost(False, s.goal_probability(node)), float(-math.expm1(node.log_clear))
+
+
+def test_practicing_emerges_with_a_large_prior_and_not_with_a_small_one():
+    """Thesis 5.5.1 (ecaabaw against ebbawaw). With the thesis's small measurement noise
+    (the vessel's W_s / 100; INDEX.md: its Table 5.2 implies far more information per
+    mission than A.4's W_s gives) and b3's prior sd 0.05, the plan turns in place first and
+    learns b3 before it passes the block, at a lower cost and risk than the known-model plan
+    carries with that uncertainty; with sd 0.005 the known-model plan is the plan."""
+    base = load_vessel()
+    vessel = replace(base, W_s=base.W_s / 100)
+    known = plan(_small(vessel))
+    for sd, practices in ((0.005, False), (0.05, True)):
+        problem = _small(vessel, uncertainty=ModelUncertainty(("b3",), np.array([[sd**2]])))
+        integrated = plan(problem)
+        same = format_plan(integrated.plan) == format_plan(known.plan)
+        assert same != practices, (sd, format_plan(integrated.plan))
+        if practices:
+            assert integrated.plan.maneuvers[0].letter in "df"  # a turn in place
+            cost, p_hit = _evaluated(problem, known.plan)
+            assert integrated.cost < cost and integrated.p_hit < p_hit
+            assert integrated.parameter_sd["b3"] < 0.2 * sd
