@@ -17,6 +17,11 @@ the search too, since a longer plan may end surer; P_goal <= 1 keeps every f a l
 Children are evaluated lazily, when they reach the front of the queue (``plan``); the
 per-trim dynamics and their propagator caches are built once per planning call
 (``_Search``). The time-only mode uses g = T and skips the prediction.
+
+With ``PlanningProblem.uncertainty`` (free parameters and their prior covariance) the search
+is Algorithm 11's: a node's Phit is the Gauss-Hermite expectation over the parameters, with
+the learning the plan predicts (``algorithms.model_uncertainty``; ``_Search.uncertain_child``);
+the heuristic and the bounds are unchanged, since that Phit too only grows along a plan.
 """
 
 from __future__ import annotations
