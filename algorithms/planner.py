@@ -716,6 +716,28 @@ def _result(search: _Search, nodes: list[_Node], i: int, iterations: int,
     )
 
 
+def plan_risk_of(problem: PlanningProblem, chosen: Plan) -> PlanRisk:
+    """The model-uncertainty risk of any plan of ``problem`` (which must have an
+    ``uncertainty``) as the integrated planner scores it: per-point statistics, Phit and the
+    predicted sd of the free parameters (``model_uncertainty.plan_risk``)."""
+    if problem.uncertainty is None:
+        raise ValueError("plan_risk_of needs a problem with free parameters (uncertainty)")
+    search = _Search(problem, False)
+    controllers, dynamics = [], []
+    for m in chosen.maneuvers:  # the search's own, unless the plan flies another trim
+        ctrl = search.controllers.get(m.letter)
+        if ctrl is not None and np.array_equal(ctrl.nu_r, m.nu_r):
+            controllers.append(ctrl)
+            dynamics.append(search.dyn[m.letter])
+            continue
+        ctrl = design_controller(problem.vessel, m.nu_r, m.position_feedback)
+        controllers.append(ctrl)
+        dynamics.append(maneuver_dynamics(problem.vessel, ctrl, problem.vessel.W_nu))
+    return plan_risk(chosen, search.risk, search.obstacles, problem.footprint,
+                     dt_obs=search.dt_obs, controllers=tuple(controllers),
+                     dynamics=tuple(dynamics))
+
+
 def warm_up(uncertainty: bool = False) -> float:
     """Plan a small problem so that the compiled kernels (``algorithms.gate_kernel``,
     ``algorithms.error_flow``, ``algorithms.hull_geometry``, and with ``uncertainty`` those

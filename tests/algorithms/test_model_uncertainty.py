@@ -24,7 +24,7 @@ from algorithms.model_uncertainty import (
     point_dynamics,
 )
 from algorithms.plan_io import format_plan, parse_plan
-from algorithms.planner import PlanningProblem, _Node, _Search, plan
+from algorithms.planner import PlanningProblem, _Node, _Search, plan, plan_risk_of
 from algorithms.scenario import load_scenario
 
 SCENARIO = load_scenario("scenarios/eccbaw.toml")
@@ -199,3 +199,13 @@ def test_practicing_emerges_with_a_large_prior_and_not_with_a_small_one():
             cost, p_hit = _evaluated(problem, known.plan)
             assert integrated.cost < cost and integrated.p_hit < p_hit
             assert integrated.parameter_sd["b3"] < 0.2 * sd
+
+
+def test_a_plans_risk_is_the_planners():
+    problem = _small(uncertainty=ModelUncertainty(("a33", "b3"), np.diag([4e-4, 1e-4])))
+    result = plan(problem)
+    again = plan_risk_of(problem, result.plan)
+    assert again.p_hit == result.p_hit == result.risk.p_hit
+    assert dict(zip(again.names, again.parameter_sd[-1], strict=True)) == result.parameter_sd
+    with pytest.raises(ValueError):
+        plan_risk_of(_small(), result.plan)
