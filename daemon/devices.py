@@ -33,11 +33,11 @@ from daemon.messages import (
     RcInput,
     Severity,
 )
+from drivers import positioning, rc, tcm2
 from drivers.actuators import ActuatorDriver, ActuatorOutput, SysfsPwmOutput, maestro_output
 from drivers.common import DriverHealth
 from drivers.positioning import PositioningDriver, PositionMeasurement
-from drivers.rc import SBUS_BAUDRATE, PpmStreamDecoder, RcReceiver, RcState, SbusStreamDecoder
-from drivers.serial_link import SerialLink
+from drivers.rc import RcReceiver, RcState
 from drivers.tcm2 import CompassMeasurement, Tcm2ConfigurationError, Tcm2Driver
 
 WATCH_PERIOD_S = 1.0
@@ -105,7 +105,8 @@ async def compass_task(bus: Bus, config: DaemonConfig) -> None:
 
     port, health = config.compass.port, DriverHealth("compass")
     await _watched(bus, port, health, _compass_attempts(bus, lambda: Tcm2Driver(
-        port, publish, frame=config.compass.frame, clock=bus.clock.now_ns, health=health)))
+        tcm2.serial_link(port, health), publish, health=health, frame=config.compass.frame,
+        clock=bus.clock.now_ns)))
 
 
 async def _compass_attempts(bus: Bus, driver: Callable[[], Tcm2Driver]) -> None:
@@ -133,9 +134,11 @@ async def positioning_task(bus: Bus, config: DaemonConfig) -> None:
         _status(bus, health)
 
     cfg = config.positioning
-    driver = PositioningDriver(cfg.port, publish, baseline=cfg.baseline,
-                               grammar_name=cfg.grammar, clock=bus.clock.now_ns)
-    await _watched(bus, cfg.port, driver.health, driver.run())
+    health = DriverHealth("positioning")
+    driver = PositioningDriver(positioning.serial_link(cfg.port, health), publish, health=health,
+                               baseline=cfg.baseline, grammar_name=cfg.grammar,
+                               clock=bus.clock.now_ns)
+    await _watched(bus, cfg.port, health, driver.run())
 
 
 async def rc_task(bus: Bus, config: DaemonConfig) -> None:
@@ -149,14 +152,9 @@ async def rc_task(bus: Bus, config: DaemonConfig) -> None:
 
     cfg = config.rc
     health = DriverHealth("rc")
-    if cfg.protocol == "sbus":
-        link = SerialLink(cfg.port, SBUS_BAUDRATE, health=health, parity="E", stopbits=2)
-        decoder = SbusStreamDecoder()
-    else:
-        link = SerialLink(cfg.port, 115_200, health=health)
-        decoder = PpmStreamDecoder()
     await _watched(bus, cfg.port, health, RcReceiver(
-        link, decoder, cfg.config, health=health, publish=publish, clock=bus.clock.now_ns,
+        rc.serial_link(cfg.port, cfg.protocol, health), rc.stream_decoder(cfg.protocol),
+        cfg.config, health=health, publish=publish, clock=bus.clock.now_ns,
         sleep=bus.clock.sleep).run())
 
 

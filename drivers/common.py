@@ -1,15 +1,34 @@
-"""What every device driver shares: its codec error type, its health record and rate meter."""
+"""What every device driver shares: its codec error type, its health record and rate meter,
+and the transports it is given (a driver never opens its own port: the caller passes a
+:class:`~drivers.serial_link.SerialLink`, a pseudo-terminal or a test's fake, as ArduPilot's
+HAL hands its drivers a UART)."""
 
 from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, field, replace
+from typing import Protocol
 
 #: Health states owned by the serial link; a driver may add its own (e.g. "sensor_error").
 #: "starting": port open (or being opened) and no bytes yet; "ok": data flowing;
 #: "stalled": port open but silent for longer than the stall timeout;
 #: "disconnected": port gone, being reopened with backoff.
 LINK_STATES = frozenset({"starting", "stalled", "disconnected"})
+
+
+class ByteSource(Protocol):
+    """Where a driver's bytes come from."""
+
+    async def read(self) -> bytes: ...
+    async def close(self) -> None: ...
+
+
+class ByteLink(ByteSource, Protocol):
+    """A two-way byte transport, named by its port in a driver's messages."""
+
+    port: str
+
+    async def write(self, data: bytes) -> None: ...
 
 
 class CodecError(ValueError):

@@ -25,6 +25,7 @@ from typing import Literal
 import numpy as np
 
 from drivers.common import (
+    ByteSource,
     CodecError,
     DriverHealth,
     FramingError,
@@ -302,24 +303,29 @@ class PositionMeasurement:
 PositionSink = Callable[[PositionMeasurement, DriverHealth], None]
 
 
+def serial_link(port: str, health: DriverHealth, *, stall_timeout_s: float = 2.0) -> SerialLink:
+    """The radio modem's serial port: 9600 8N1, stalled after ``stall_timeout_s`` of silence."""
+    return SerialLink(port, BAUDRATE, health=health, stall_timeout_s=stall_timeout_s)
+
+
 class PositioningDriver:
     """Driver task: reads the radio modem, publishes (measurement, health) per paired ping."""
 
     def __init__(
         self,
-        port: str,
+        link: ByteSource,
         publish: PositionSink,
         *,
+        health: DriverHealth,
         baseline: Baseline | None = None,
         grammar_name: str = "hexamite-rxc",
         pair_window_s: float = 0.25,
-        stall_timeout_s: float = 2.0,
         clock: Callable[[], int] = time.monotonic_ns,
-        name: str = "positioning",
     ) -> None:
+        """``link`` is the radio modem's port (``serial_link``), writing ``health`` too."""
         self.baseline = baseline or Baseline()
-        self.health = DriverHealth(name)
-        self.link = SerialLink(port, BAUDRATE, health=self.health, stall_timeout_s=stall_timeout_s)
+        self.health = health
+        self.link = link
         self._publish = publish
         self._decoder = PositioningDecoder(grammar(grammar_name))
         self._pairer = PingPairer(self.baseline.ids, int(pair_window_s * 1e9))

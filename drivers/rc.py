@@ -30,6 +30,7 @@ from typing import Protocol
 
 from drivers.common import (
     LINK_STATES,
+    ByteSource,
     CodecError,
     DriverHealth,
     RateMeter,
@@ -444,13 +445,6 @@ def interpret(
     )
 
 
-class ByteSource(Protocol):
-    """Where the receiver's bytes come from (a :class:`SerialLink`)."""
-
-    async def read(self) -> bytes: ...
-    async def close(self) -> None: ...
-
-
 class RcDecoder(Protocol):
     """A stream decoder of either wire format."""
 
@@ -555,25 +549,20 @@ class RcReceiver:
         self._publish(state, dataclasses.replace(self.health))
 
 
-def sbus_receiver(
-    port: str, config: RcConfig, *, publish: RcPublish, name: str = "rc", **link_options: float
-) -> RcReceiver:
-    """An SBUS receiver on ``port`` (100000 baud 8E2; an inverter is needed on most UARTs)."""
-    health = DriverHealth(name)
-    link = SerialLink(port, SBUS_BAUDRATE, health=health, parity="E", stopbits=2, **link_options)
-    return RcReceiver(link, SbusStreamDecoder(), config, health=health, publish=publish)
+PROTOCOLS = ("sbus", "ppm")
+PPM_BAUDRATE = 115_200
 
 
-def ppm_receiver(
-    port: str,
-    config: RcConfig,
-    *,
-    publish: RcPublish,
-    baudrate: int = 115_200,
-    name: str = "rc",
-    **link_options: float,
-) -> RcReceiver:
-    """A PPM capture device printing width lines on the serial port ``port``."""
-    health = DriverHealth(name)
-    link = SerialLink(port, baudrate, health=health, **link_options)
-    return RcReceiver(link, PpmStreamDecoder(), config, health=health, publish=publish)
+def serial_link(port: str, protocol: str, health: DriverHealth,
+                **link_options: float) -> SerialLink:
+    """The receiver's serial port: SBUS at 100000 baud 8E2 (an inverter is needed on most
+    UARTs), or a PPM capture device's 115200 8N1."""
+    if protocol == "sbus":
+        return SerialLink(port, SBUS_BAUDRATE, health=health, parity="E", stopbits=2,
+                          **link_options)
+    return SerialLink(port, PPM_BAUDRATE, health=health, **link_options)
+
+
+def stream_decoder(protocol: str) -> RcDecoder:
+    """The stream decoder of ``protocol`` (one of :data:`PROTOCOLS`)."""
+    return SbusStreamDecoder() if protocol == "sbus" else PpmStreamDecoder()

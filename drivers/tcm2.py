@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from functools import reduce
 
 from drivers.common import (
+    ByteLink,
     ChecksumError,
     CodecError,
     DriverHealth,
@@ -274,25 +275,29 @@ CompassSink = Callable[[CompassMeasurement, DriverHealth], None]
 STARTUP_COMMANDS = ("h", "sp=8", "sdo=t", "go")
 
 
+def serial_link(port: str, health: DriverHealth, *, stall_timeout_s: float = 0.5) -> SerialLink:
+    """The compass's serial port: 9600 8N1, stalled after ``stall_timeout_s`` of silence."""
+    return SerialLink(port, BAUDRATE, health=health, stall_timeout_s=stall_timeout_s)
+
+
 class Tcm2Driver:
     """Driver task: configures the compass, then publishes (measurement, health) per word."""
 
     def __init__(
         self,
-        port: str,
+        link: ByteLink,
         publish: CompassSink,
         *,
+        health: DriverHealth,
         frame: HeadingFrame | None = None,
         configure: bool = True,
         reply_timeout_s: float = 1.0,
-        stall_timeout_s: float = 0.5,
         clock: Callable[[], int] = time.monotonic_ns,
-        name: str = "compass",
-        health: DriverHealth | None = None,
     ) -> None:
-        """``health`` carries one record across restarts of the driver (else a new one)."""
-        self.health = health or DriverHealth(name)
-        self.link = SerialLink(port, BAUDRATE, health=self.health, stall_timeout_s=stall_timeout_s)
+        """``link`` is the compass's port (``serial_link``); ``health`` is the record the link
+        also writes, carried across restarts of the driver."""
+        self.health = health
+        self.link = link
         self._publish = publish
         self._frame = frame or HeadingFrame()
         self._configure = configure

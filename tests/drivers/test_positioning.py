@@ -12,7 +12,7 @@ from driver_harness import Collector, until
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drivers.common import FramingError
+from drivers.common import DriverHealth, FramingError
 from drivers.positioning import (
     Baseline,
     PingPairer,
@@ -24,6 +24,7 @@ from drivers.positioning import (
     Rejected,
     grammar,
     intersect,
+    serial_link,
 )
 from sim.twins.positioning import PositioningTwin
 
@@ -173,7 +174,8 @@ def test_pairing_by_ping_window_and_sequence() -> None:
 
 def test_driver_counts_each_rejection_reason() -> None:
     sink = Collector()
-    driver = PositioningDriver("/nonexistent", sink, baseline=BASE)
+    driver = PositioningDriver(serial_link("/nonexistent", health := DriverHealth("pos")), sink,
+                               health=health, baseline=BASE)
     stream = b"X1\r\nR1 X1 C1414\r\nR2 X1 C1414\r\nR1 X1 C500\r\nR2 X1 C500\r\n"
     stream += b"R3 X1 C1000\r\nR1 X1 C1000\r\nX1\r\nR1 X1 C11000\r\nR2 X1 C11000\r\nbad\r\n"
     for item in PositioningDecoder(DEFAULT).feed(stream):
@@ -195,7 +197,9 @@ async def test_unplug_replug_stall_and_garbage(tmp_path) -> None:
         lambda: (1.0, 1.5), baseline=BASE, rate_hz=20.0, link_path=tmp_path / "radio"
     )
     sink = Collector()
-    driver = PositioningDriver(twin.path, sink, baseline=BASE, stall_timeout_s=0.2)
+    health = DriverHealth("positioning")
+    driver = PositioningDriver(serial_link(twin.path, health, stall_timeout_s=0.2), sink,
+                               health=health, baseline=BASE)
     tasks = [asyncio.create_task(twin.run()), asyncio.create_task(driver.run())]
     await sink.wait_for(2)
 

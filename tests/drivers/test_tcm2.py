@@ -11,7 +11,7 @@ from driver_harness import Collector, until
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drivers.common import FramingError
+from drivers.common import DriverHealth, FramingError
 from drivers.tcm2 import (
     CommandReply,
     CompassReading,
@@ -25,6 +25,7 @@ from drivers.tcm2 import (
     checksum,
     decode_line,
     encode_word,
+    serial_link,
 )
 from sim.twins.compass import CompassTruth, CompassTwin
 
@@ -169,9 +170,11 @@ def test_heading_frame_inverts(compass: float, decl: float, mount: float, bearin
 # --- driver against its twin ---------------------------------------------------------------
 
 
-def _start(twin: CompassTwin, **kwargs) -> tuple[Tcm2Driver, Collector, list[asyncio.Task]]:
-    sink = Collector()
-    driver = Tcm2Driver(twin.path, sink, frame=twin.frame, **kwargs)
+def _start(twin: CompassTwin, stall_timeout_s: float = 0.5,
+           **kwargs) -> tuple[Tcm2Driver, Collector, list[asyncio.Task]]:
+    sink, health = Collector(), DriverHealth("compass")
+    link = serial_link(twin.path, health, stall_timeout_s=stall_timeout_s)
+    driver = Tcm2Driver(link, sink, health=health, frame=twin.frame, **kwargs)
     return driver, sink, [asyncio.create_task(twin.run()), asyncio.create_task(driver.run())]
 
 

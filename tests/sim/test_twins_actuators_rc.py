@@ -12,7 +12,15 @@ import pytest
 
 from drivers.actuators import ActuatorCalibration, ActuatorDriver, SysfsPwmOutput, maestro_output
 from drivers.common import DriverHealth
-from drivers.rc import RcConfig, RcLoss, RcState, SwitchPosition, ppm_receiver, sbus_receiver
+from drivers.rc import (
+    RcConfig,
+    RcLoss,
+    RcReceiver,
+    RcState,
+    SwitchPosition,
+    serial_link,
+    stream_decoder,
+)
 from sim.twins.actuators import (
     PROTOCOL_ERROR_BIT,
     MaestroCommand,
@@ -180,11 +188,18 @@ def _recorder() -> tuple[
     return states, publish, healths
 
 
+def _receiver(port: str, protocol: str, config: RcConfig, publish,
+              **link_options: float) -> RcReceiver:
+    health = DriverHealth("rc")
+    return RcReceiver(serial_link(port, protocol, health, **link_options),
+                      stream_decoder(protocol), config, health=health, publish=publish)
+
+
 @pytest.mark.asyncio
 async def test_sbus_twin_round_trips_sticks_and_switch_at_its_rate(tmp_path) -> None:
     twin = SbusTwin(tmp_path / "sbus", STICKS, period_s=0.007)
     states, publish, healths = _recorder()
-    receiver = sbus_receiver(twin.path, STICKS, publish=publish)
+    receiver = _receiver(twin.path, "sbus", STICKS, publish)
     async with _running(twin.run(), receiver.run()):
         for throttle, azimuth, switch in (
             (0.5, -0.25, SwitchPosition.MIDDLE),
@@ -210,14 +225,8 @@ async def test_sbus_failsafe_silence_garbage_and_unplug_each_end_in_the_right_st
     config = RcConfig(timeout_s=0.1)
     twin = SbusTwin(tmp_path / "sbus", config, end_byte=0x04)  # SBUS2-style end byte
     states, publish, _ = _recorder()
-    receiver = sbus_receiver(
-        twin.path,
-        config,
-        publish=publish,
-        backoff_initial_s=0.02,
-        backoff_max_s=0.05,
-        stall_timeout_s=0.05,
-    )
+    receiver = _receiver(twin.path, "sbus", config, publish, backoff_initial_s=0.02,
+                         backoff_max_s=0.05, stall_timeout_s=0.05)
     health = receiver.health
     twin.set(throttle=0.3)
     async with _running(twin.run(), receiver.run()):
@@ -257,7 +266,7 @@ async def test_ppm_twin_round_trips_and_bad_widths_or_silence_are_loss(tmp_path)
     config = RcConfig(timeout_s=0.1)
     twin = PpmCaptureTwin(tmp_path / "ppm", config)
     states, publish, healths = _recorder()
-    receiver = ppm_receiver(twin.path, config, publish=publish)
+    receiver = _receiver(twin.path, "ppm", config, publish)
     twin.set(throttle=-0.4, azimuth=0.9, switch=SwitchPosition.HIGH)
     async with _running(twin.run(), receiver.run()):
         await _until(lambda: receiver.state.signal_ok)

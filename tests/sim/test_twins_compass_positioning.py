@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 from driver_harness import Collector
 
+from drivers import positioning, tcm2
+from drivers.common import DriverHealth
 from drivers.positioning import Baseline, PositioningDriver, PositionMeasurement, intersect
 from drivers.tcm2 import CompassMeasurement, HeadingFrame, Tcm2Driver
 from sim.twins.compass import CompassTruth, CompassTwin
@@ -34,7 +36,8 @@ async def test_compass_twin_round_trips_at_8_hz() -> None:
         seed=1,
     )
     sink = Collector()
-    driver = Tcm2Driver(twin.path, sink, frame=frame)
+    health = DriverHealth("compass")
+    driver = Tcm2Driver(tcm2.serial_link(twin.path, health), sink, health=health, frame=frame)
     tasks = [asyncio.create_task(twin.run()), asyncio.create_task(driver.run())]
     await sink.wait_for(14)
     await _stop(tasks)
@@ -61,7 +64,9 @@ async def test_compass_twin_nmea_mode_round_trips() -> None:
     twin = CompassTwin(lambda: CompassTruth(psi=-1.0), rate_hz=40.0)
     twin.nmea = True
     sink = Collector()
-    driver = Tcm2Driver(twin.path, sink, configure=False)
+    health = DriverHealth("compass")
+    driver = Tcm2Driver(tcm2.serial_link(twin.path, health), sink, health=health,
+                        configure=False)
     tasks = [asyncio.create_task(twin.run()), asyncio.create_task(driver.run())]
     await sink.wait_for(3)
     await _stop(tasks)
@@ -77,7 +82,9 @@ BASE = Baseline(positions=((0.0, 0.0), (3.0, 0.0)), range_sigma_m=0.005)
 async def test_positioning_twin_round_trips_at_1_75_hz() -> None:
     twin = PositioningTwin(lambda: (1.2, 2.5), baseline=BASE, range_noise_m=0.005, seed=2)
     sink = Collector()
-    driver = PositioningDriver(twin.path, sink, baseline=BASE)
+    health = DriverHealth("positioning")
+    driver = PositioningDriver(positioning.serial_link(twin.path, health), sink, health=health,
+                               baseline=BASE)
     tasks = [asyncio.create_task(twin.run()), asyncio.create_task(driver.run())]
     await sink.wait_for(4)
     await _stop(tasks)
@@ -100,7 +107,9 @@ async def test_dropped_radio_packets_lose_pings_not_correctness() -> None:
         lambda: (1.0, 2.0), baseline=BASE, drop_probability=0.3, rate_hz=25.0, seed=3
     )
     sink = Collector()
-    driver = PositioningDriver(twin.path, sink, baseline=BASE, pair_window_s=0.02)
+    health = DriverHealth("positioning")
+    driver = PositioningDriver(positioning.serial_link(twin.path, health), sink, health=health,
+                               baseline=BASE, pair_window_s=0.02)
     tasks = [asyncio.create_task(twin.run()), asyncio.create_task(driver.run())]
     await sink.wait_for(8)
     twin.drop_probability = 0.0  # the last ping's lines all arrive, flushing any pending range
