@@ -1,23 +1,29 @@
 """The daemon's configuration (TOML), validated at start with one line per problem.
 
-Every key has a default except the device ports; ``examples/usv.toml`` lists them all with
-comments. Each problem is reported as ``FILE: key.path = value (expected ...)`` and all of
-them at once, so a person fixes a file in one pass. Units are SI; keys ending in ``_deg``
-are degrees.
+The file's format is declared once, below, as msgspec Structs: each key's type, bounds and
+default (``examples/usv.toml`` lists them all with comments; a test holds it to these
+declarations). Adding a key is one line in its section's Struct. Every key has a default
+except the device ports. Each problem is reported as ``FILE: key.path = value (expected
+...)``, an unknown key with the nearest valid one, all of them at once
+(``algorithms.toml_file.decode``), so a person fixes a file in one pass; what a type cannot
+say (a loadable vessel, a learning rate that divides the control rate) is checked after.
+Units are SI; keys ending in ``_deg`` are degrees.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, ClassVar, Literal
 
+import msgspec
+from msgspec import Meta
 from shapely.geometry import Polygon
 
-from algorithms.model import PARAM_INDEX, ModelError, VesselModel, load_vessel
+from algorithms.model import PARAM_NAMES, ModelError, VesselModel, load_vessel
 from algorithms.scenario import Scenario, ScenarioError, load_scenario
-from algorithms.toml_file import read_toml, unknown_keys
+from algorithms.toml_file import decode, problem, read_toml
 from daemon.errors import UserError
 from daemon.foxglove_live import FoxgloveConfig
 from daemon.mavlink_link import MavlinkConfig, SigningKeyError, load_signing_key
@@ -34,15 +40,15 @@ from daemon.parameters import SPECS
 from daemon.zenoh_link import ZenohConfig, ZenohConfigError, session_config
 from drivers.actuators import ActuatorCalibration
 from drivers.positioning import Baseline, grammar
-from drivers.rc import RcConfig, SwitchThresholds
+from drivers.rc import PROTOCOLS, RcConfig, SwitchThresholds
 from drivers.tcm2 import HeadingFrame
 
 FAILSAFES = ("rc_lost", "positioning_stale", "compass_stale", "covariance", "planner_failure",
              "learner_refusal")
 """Failsafe names, as config keys under [failsafe] and in ModeState.failsafe."""
-ACTIONS = ("hold", "continue")
+Action = Literal["hold", "continue"]
 """What a failsafe does: go to HOLD, or only report (``continue``)."""
-SWITCH_MODES = ("MANUAL", "HOLD", "AUTO")
+SwitchMode = Literal["MANUAL", "HOLD", "AUTO"]
 MAVLINK_URL_KINDS = ("udpin", "udpout", "udp", "udpbcast", "tcp", "tcpin")
 """pymavlink connection kinds accepted in mavlink.url (a serial port is a device path)."""
 
@@ -55,70 +61,218 @@ class ConfigError(UserError):
     """A configuration file with problems; the message has one line per problem."""
 
 
-@dataclass(frozen=True)
-class CompassConfig:
-    port: str
-    heading_sigma_deg: float = 1.0
-    stale_s: float = 1.0
-    frame: HeadingFrame = field(default_factory=HeadingFrame)
+def _in(low: float, high: float = math.inf, *, open_low: bool = False) -> Meta:
+    """A number's bounds (inclusive unless ``open_low``)."""
+    return Meta(**{"gt" if open_low else "ge": low}, **({} if high == math.inf else {"le": high}))
 
 
-@dataclass(frozen=True)
-class PositioningConfig:
-    port: str
-    baseline: Baseline = field(default_factory=Baseline)
-    grammar: str = "hexamite-rxc"
-    stale_s: float = 3.0
-    min_sigma_m: float = 0.01
+def _tunable(parameter: str) -> Meta:
+    """A key that seeds a parameter has that parameter's bounds."""
+    return _in(SPECS[parameter].low, SPECS[parameter].high)
 
 
-@dataclass(frozen=True)
-class RcSettings:
-    port: str
-    protocol: str = "sbus"
-    config: RcConfig = field(default_factory=RcConfig)
-    modes: dict[str, str] = field(
-        default_factory=lambda: {"LOW": "HOLD", "MIDDLE": "MANUAL", "HIGH": "AUTO"})
-    arm_hold_s: float = 1.0
+Port = Annotated[str, Meta(min_length=1)]
+Text = Annotated[str, Meta(min_length=1)]
+Channel = Annotated[int, Meta(ge=1, le=16)]
+Output = Annotated[int, Meta(ge=0, le=23)]
+Pulse = Annotated[float, _in(800.0, 2200.0)]
+Degrees = Annotated[float, _in(-360.0, 360.0)]
+Rate = Annotated[float, _in(0.0, 100.0)]
+Points = tuple[tuple[float, float], ...]
+Endpoints = tuple[Text, ...]
 
 
-@dataclass(frozen=True)
-class ActuatorSettings:
-    backend: str
-    calibration: ActuatorCalibration
-    sysfs_root: str = "/sys/class/pwm"
-    chip: int = 0
-    port: str = ""
-    period_s: float = 0.02
-    command_timeout_s: float = 0.5
+class _Section(msgspec.Struct, forbid_unknown_fields=True, frozen=True, kw_only=True):
+    """A table of the file: unknown keys are errors, values as declared."""
 
 
-@dataclass(frozen=True)
-class FailsafeConfig:
-    actions: dict[str, str]
-    max_position_std_m: float = 1.0
-    max_heading_std_deg: float = 20.0
+class ControlSection(_Section):
+    rate_hz: Annotated[float, _in(*CONTROL_RATE_HZ)] = 10.0
+
+
+class CompassConfig(_Section):
+    port: Port
+    heading_sigma_deg: Annotated[float, _in(0.0, 45.0, open_low=True)] = 1.0
+    stale_s: Annotated[float, _tunable("FS_CMP_TMO")] = SPECS["FS_CMP_TMO"].default
+    mounting_offset_deg: Degrees = 0.0
+    declination_deg: Annotated[float, _in(-180.0, 180.0)] = 0.0
+    x_axis_bearing_deg: Degrees = 0.0
+
+    @property
+    def frame(self) -> HeadingFrame:
+        return HeadingFrame(self.mounting_offset_deg, self.declination_deg,
+                            self.x_axis_bearing_deg)
+
+
+class PositioningConfig(_Section):
+    port: Port
+    grammar: Text = "hexamite-rxc"
+    pilots: Annotated[Points, Meta(min_length=2, max_length=2,
+                                   description="2 [x, y] pairs of numbers")] = (
+        (0.0, 0.0), (2.0, 0.0))
+    pilot_a_id: Annotated[int, Meta(ge=0, le=255)] = 1
+    pilot_b_id: Annotated[int, Meta(ge=0, le=255)] = 2
+    water_side: Literal["left", "right"] = "left"
+    range_sigma_m: Annotated[float, _in(0.0, 1.0, open_low=True)] = 0.01
+    max_range_m: Annotated[float, _in(0.0, 100.0, open_low=True)] = 10.0
+    stale_s: Annotated[float, _tunable("FS_POS_TMO")] = SPECS["FS_POS_TMO"].default
+    min_sigma_m: ClassVar[float] = 0.01
+    """The smallest position error the estimator assumes of a fix (m)."""
+
+    @property
+    def baseline(self) -> Baseline:
+        return Baseline((self.pilot_a_id, self.pilot_b_id), self.pilots, self.water_side,
+                        range_sigma_m=self.range_sigma_m, max_range_m=self.max_range_m)
+
+
+class IntakeSection(_Section):
+    max_payload_bytes: Annotated[int, Meta(ge=1024, le=64 * 2**20)] = (
+        MissionLimits.max_payload_bytes)
+    max_obstacles: Annotated[int, Meta(ge=1, le=100_000)] = MissionLimits.max_obstacles
+    max_vertices: Annotated[int, Meta(ge=3, le=10_000_000)] = MissionLimits.max_vertices
+    obstacle_margin_m: Annotated[float, _in(0.0, 10_000.0)] = MissionLimits.obstacle_margin_m
+    area: Annotated[Points, Meta(min_length=3, description=(
+        "a simple polygon of 3 or more [x, y] pairs"))] | None = None
+
+
+class RcModes(_Section):
+    """What each position of the mode switch selects."""
+
+    LOW: SwitchMode = "HOLD"
+    MIDDLE: SwitchMode = "MANUAL"
+    HIGH: SwitchMode = "AUTO"
+
+
+class RcSettings(_Section):
+    port: Port
+    protocol: Literal[PROTOCOLS] = "sbus"  # type: ignore[valid-type]
+    throttle_channel: Channel = 3
+    azimuth_channel: Channel = 1
+    mode_channel: Channel = 5
+    switch_low_middle_us: Pulse = 1333.0
+    switch_middle_high_us: Pulse = 1667.0
+    switch_hysteresis_us: Annotated[float, _in(0.0, 200.0)] = 40.0
+    timeout_s: Annotated[float, _tunable("FS_RC_TMO")] = SPECS["FS_RC_TMO"].default
+    arm_hold_s: Annotated[float, _in(0.0, 10.0, open_low=True)] = 1.0
+    modes: RcModes = RcModes()
+
+    @property
+    def config(self) -> RcConfig:
+        return RcConfig(self.throttle_channel, self.azimuth_channel, self.mode_channel,
+                        switch=SwitchThresholds(self.switch_low_middle_us,
+                                                self.switch_middle_high_us,
+                                                self.switch_hysteresis_us),
+                        timeout_s=self.timeout_s)
+
+
+class ActuatorSettings(_Section):
+    backend: Literal["sysfs", "maestro"] = "sysfs"
+    sysfs_root: Text = "/sys/class/pwm"
+    chip: Annotated[int, Meta(ge=0, le=64)] = 0
+    port: Port | None = None
+    """The Maestro's serial port (required with ``backend = "maestro"``)."""
+    throttle_channel: Output = 0
+    azimuth_channel: Output = 1
+    period_s: Annotated[float, _in(0.0, 1.0, open_low=True)] = 0.02
+    command_timeout_s: Annotated[float, _in(0.0, 10.0, open_low=True)] = 0.5
+
+
+FailsafeConfig = msgspec.defstruct(
+    "FailsafeConfig",
+    [*((name, Action, "hold") for name in FAILSAFES),
+     ("max_position_std_m", Annotated[float, _in(0.0, 100.0, open_low=True)], 1.0),
+     ("max_heading_std_deg", Annotated[float, _in(0.0, 180.0, open_low=True)], 20.0)],
+    bases=(_Section,), namespace={
+        "actions": property(lambda self: {name: getattr(self, name) for name in FAILSAFES})},
+    module=__name__)
+"""[failsafe]: an action per failsafe (``actions``, by name) and the covariance limits."""
+
+PriorStd = msgspec.defstruct(
+    "PriorStd", [(name, Annotated[float, _in(0.0, open_low=True)] | None, None)
+                 for name in PARAM_NAMES], bases=(_Section,), module=__name__)
+"""[learning.prior_std]: the free parameters and their a priori standard deviations."""
+
+
+class LearningSection(_Section):
+    rate_hz: Annotated[float, _in(0.0, 10.0, open_low=True)] = 1.0
+    prior_std: PriorStd = PriorStd()  # type: ignore[valid-type]
+
+
+class PathsSection(_Section):
+    state_dir: Text = "/var/lib/usv"
+    log_dir: Text = "/var/log/usv"
+
+
+class OriginSection(_Section):
+    lat_deg: Annotated[float, _in(-90.0, 90.0)]
+    lon_deg: Annotated[float, _in(-180.0, 180.0)]
+
+
+MavlinkRates = msgspec.defstruct(
+    "MavlinkRates", [(name, Rate, hz) for name, hz in DEFAULT_RATES_HZ.items()],
+    bases=(_Section,), module=__name__)
+"""[mavlink.rates_hz]: each stream's rate (0: only on REQUEST_MESSAGE)."""
+
+
+class MavlinkSection(_Section):
+    enabled: bool = False
+    url: Text = MavlinkConfig.url
+    baud: Annotated[int, Meta(ge=1200, le=4_000_000)] = MavlinkConfig.baud
+    system_id: Annotated[int, Meta(ge=1, le=255)] = MavlinkConfig.system_id
+    rates_hz: MavlinkRates = MavlinkRates()  # type: ignore[valid-type]
+    signing_key_file: Text | None = None
+    origin: OriginSection | None = None
+
+
+class ZenohSection(_Section):
+    enabled: bool = False
+    vehicle_id: Annotated[str, Meta(pattern=r"^[^/*$?# ]+$", description=(
+        "a name without / * $ ? # or spaces"))] = ZenohConfig.vehicle_id
+    mode: Literal["peer", "client"] = "peer"
+    listen: Endpoints = ZenohConfig.listen
+    connect: Endpoints = ZenohConfig.connect
+    multicast_scouting: bool = ZenohConfig.multicast_scouting
+
+
+class FoxgloveSection(_Section):
+    enabled: bool = False
+    host: Text = FoxgloveConfig.host
+    port: Annotated[int, Meta(ge=0, le=65535)] = FoxgloveConfig.port
+
+
+class DaemonFile(_Section):
+    """The whole file, as written (``examples/usv.toml``)."""
+
+    compass: CompassConfig
+    positioning: PositioningConfig
+    rc: RcSettings
+    vessel: Text = "icebreaker"
+    mission: Text | None = None
+    health_period_s: Annotated[float, _in(0.1, 60.0)] = 1.0
+    control: ControlSection = ControlSection()
+    intake: IntakeSection = IntakeSection()
+    actuators: ActuatorSettings = ActuatorSettings()
+    failsafe: FailsafeConfig = FailsafeConfig()  # type: ignore[valid-type]
+    learning: LearningSection = LearningSection()
+    paths: PathsSection = PathsSection()
+    mavlink: MavlinkSection = MavlinkSection()
+    zenoh: ZenohSection = ZenohSection()
+    foxglove: FoxgloveSection = FoxgloveSection()
 
 
 @dataclass(frozen=True)
 class DaemonConfig:
-    """Everything the daemon reads at start."""
+    """Everything the daemon reads at start: the file's sections (``file``) and what they
+    name or imply (the vessel, the mission, the links' settings), relative paths resolved
+    against the file's folder."""
 
     path: Path
+    file: DaemonFile
     vessel: VesselModel
     mission: Scenario | None
-    control_rate_hz: float
-    compass: CompassConfig
-    positioning: PositioningConfig
-    rc: RcSettings
-    actuators: ActuatorSettings
-    failsafe: FailsafeConfig
-    prior_std: dict[str, float]
-    learning_rate_hz: float
-    state_dir: Path
-    log_dir: Path
-    health_period_s: float = 1.0
-    mission_limits: MissionLimits = field(default_factory=MissionLimits)
+    calibration: ActuatorCalibration
+    """The outputs' calibration: the vessel's azimuth sweep and slew rate on the channels."""
+    mission_limits: MissionLimits
     """What ground stations and the mission file may send, and where (``[intake]``)."""
     mavlink: MavlinkConfig | None = None
     """The MAVLink link, or None when ``[mavlink] enabled = false``."""
@@ -127,6 +281,24 @@ class DaemonConfig:
     foxglove: FoxgloveConfig | None = None
     """The Foxglove live view, or None when ``[foxglove] enabled = false``."""
 
+    compass = property(lambda self: self.file.compass)
+    positioning = property(lambda self: self.file.positioning)
+    rc = property(lambda self: self.file.rc)
+    actuators = property(lambda self: self.file.actuators)
+    failsafe = property(lambda self: self.file.failsafe)
+    learning = property(lambda self: self.file.learning)
+    control_rate_hz = property(lambda self: self.file.control.rate_hz)
+    learning_rate_hz = property(lambda self: self.file.learning.rate_hz)
+    health_period_s = property(lambda self: self.file.health_period_s)
+    state_dir = property(lambda self: _resolve(self.path.parent, self.file.paths.state_dir))
+    log_dir = property(lambda self: _resolve(self.path.parent, self.file.paths.log_dir))
+
+    @property
+    def prior_std(self) -> dict[str, float]:
+        """The free parameters' a priori standard deviations, by name."""
+        prior = self.file.learning.prior_std
+        return {name: sd for name in PARAM_NAMES if (sd := getattr(prior, name)) is not None}
+
     @property
     def origin(self) -> Origin | None:
         """The world frame's latitude and longitude (``[mavlink.origin]``, read with the
@@ -134,174 +306,9 @@ class DaemonConfig:
         return self.mavlink.origin if self.mavlink is not None else None
 
 
-class _Table:
-    """Reads one table, recording a line per problem instead of raising."""
-
-    def __init__(self, data: Any, path: str, problems: list[str], where: str) -> None:
-        self.path, self.problems, self.where = path, problems, where
-        if not isinstance(data, dict):
-            self._problem("", data, "a table")
-            data = {}
-        self.data: dict[str, Any] = data
-        self.used: set[str] = set()
-
-    def _key(self, key: str) -> str:
-        return f"{self.path}.{key}" if self.path else key
-
-    def _problem(self, key: str, value: Any, expected: str) -> None:
-        name = self._key(key) if key else self.path or "(top level)"
-        self.problems.append(f"{self.where}: {name} = {value!r} (expected {expected})")
-
-    def table(self, key: str) -> _Table:
-        self.used.add(key)
-        return _Table(self.data.get(key, {}), self._key(key), self.problems, self.where)
-
-    def number(self, key: str, default: float | None, lo: float = -math.inf,
-               hi: float = math.inf, *, lo_open: bool = False) -> float:
-        self.used.add(key)
-        if key not in self.data:
-            if default is None:
-                self._problem(key, "<missing>", f"a number in {lo:g}..{hi:g}")
-                return lo if math.isfinite(lo) else 0.0
-            return default
-        value = self.data[key]
-        ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(
-            value) and (value > lo if lo_open else value >= lo) and value <= hi
-        if not ok:
-            bound = f"> {lo:g}" if lo_open else f">= {lo:g}"
-            rng = bound if hi == math.inf else f"{bound} and <= {hi:g}"
-            self._problem(key, value, f"a number {rng}")
-            return default if default is not None else (lo if math.isfinite(lo) else 0.0)
-        return float(value)
-
-    def integer(self, key: str, default: int, lo: int, hi: int) -> int:
-        self.used.add(key)
-        value = self.data.get(key, default)
-        if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-            self._problem(key, value, f"a whole number in {lo}..{hi}")
-            return default
-        return value
-
-    def string(self, key: str, default: str | None, choices: tuple[str, ...] = ()) -> str:
-        self.used.add(key)
-        if key not in self.data:
-            if default is None:
-                self._problem(key, "<missing>", "a string" if not choices else f"one of {choices}")
-                return ""
-            return default
-        value = self.data[key]
-        if not isinstance(value, str) or (choices and value not in choices) or not value:
-            self._problem(key, value, f"one of {', '.join(choices)}" if choices else "a string")
-            return default or ""
-        return value
-
-    def boolean(self, key: str, default: bool) -> bool:
-        self.used.add(key)
-        value = self.data.get(key, default)
-        if not isinstance(value, bool):
-            self._problem(key, value, "true or false")
-            return default
-        return value
-
-    def strings(self, key: str, default: tuple[str, ...]) -> tuple[str, ...]:
-        self.used.add(key)
-        value = self.data.get(key, list(default))
-        if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
-            self._problem(key, value, "a list of strings")
-            return default
-        return tuple(value)
-
-    def points(self, key: str, default: tuple, count: int) -> tuple:
-        self.used.add(key)
-        value = self.data.get(key, default)
-        try:
-            pts = tuple(tuple(float(c) for c in p) for p in value)
-        except (TypeError, ValueError):
-            pts = ()
-        if len(pts) != count or any(len(p) != 2 or not all(map(math.isfinite, p)) for p in pts):
-            self._problem(key, value, f"{count} [x, y] pairs of numbers")
-            return default
-        return pts
-
-    def finish(self) -> None:
-        """A problem per key that no reader asked for (with the nearest one asked for)."""
-        self.problems.extend(unknown_keys(self.data, self.used, self.where, self.path))
-
-
-def _bounds(parameter: str) -> tuple[float, float]:
-    """A config key that seeds a parameter has that parameter's bounds."""
-    spec = SPECS[parameter]
-    return spec.low, spec.high
-
-
 def _resolve(base: Path, text: str) -> Path:
     path = Path(text)
     return path if path.is_absolute() else base / path
-
-
-def _vessel(top: _Table, base: Path, where: str) -> VesselModel | None:
-    ref = top.string("vessel", "icebreaker")
-    candidate = _resolve(base, ref)
-    try:
-        return load_vessel(candidate if candidate.suffix == ".toml" else ref)
-    except ModelError as exc:
-        top.problems.append(f"{where}: vessel = {ref!r} ({exc})")
-        return None
-
-
-def _mission(top: _Table, base: Path, where: str) -> Scenario | None:
-    if "mission" not in top.data:
-        top.used.add("mission")
-        return None
-    ref = top.string("mission", "")
-    try:
-        return load_scenario(_resolve(base, ref))
-    except ScenarioError as exc:
-        top.problems.append(f"{where}: mission = {ref!r} ({exc})")
-        return None
-
-
-def _rc(t: _Table) -> RcSettings:
-    port = t.string("port", None)
-    protocol = t.string("protocol", "sbus", ("sbus", "ppm"))
-    channels = {k: t.integer(f"{k}_channel", d, 1, 16)
-                for k, d in (("throttle", 3), ("azimuth", 1), ("mode", 5))}
-    low = t.number("switch_low_middle_us", 1333.0, 800.0, 2200.0)
-    high = t.number("switch_middle_high_us", 1667.0, 800.0, 2200.0)
-    hyst = t.number("switch_hysteresis_us", 40.0, 0.0, 200.0)
-    timeout = t.number("timeout_s", 0.25, *_bounds("FS_RC_TMO"))
-    arm_hold = t.number("arm_hold_s", 1.0, 0.0, 10.0, lo_open=True)
-    modes_t = t.table("modes")
-    modes = {pos: modes_t.string(pos, d, SWITCH_MODES)
-             for pos, d in (("LOW", "HOLD"), ("MIDDLE", "MANUAL"), ("HIGH", "AUTO"))}
-    modes_t.finish()
-    try:
-        switch = SwitchThresholds(low, high, hyst)
-        config = RcConfig(channels["throttle"], channels["azimuth"], channels["mode"],
-                          switch=switch, timeout_s=timeout)
-    except ValueError as exc:
-        t.problems.append(f"{t.where}: {t.path} ({exc})")
-        config = RcConfig()
-    return RcSettings(port, protocol, config, modes, arm_hold)
-
-
-def _actuators(t: _Table, vessel: VesselModel | None) -> ActuatorSettings:
-    backend = t.string("backend", "sysfs", ("sysfs", "maestro"))
-    throttle_ch = t.integer("throttle_channel", 0, 0, 23)
-    azimuth_ch = t.integer("azimuth_channel", 1, 0, 23)
-    sysfs_root = t.string("sysfs_root", "/sys/class/pwm")
-    chip = t.integer("chip", 0, 0, 64)
-    port = t.string("port", None) if backend == "maestro" else t.string("port", "-")
-    period = t.number("period_s", 0.02, 0.0, 1.0, lo_open=True)
-    timeout = t.number("command_timeout_s", 0.5, 0.0, 10.0, lo_open=True)
-    calibration = ActuatorCalibration()
-    if vessel is not None:
-        try:
-            calibration = ActuatorCalibration.from_limits(
-                vessel.limits, throttle_channel=throttle_ch, azimuth_channel=azimuth_ch)
-        except ValueError as exc:
-            t.problems.append(f"{t.where}: {t.path} ({exc})")
-    return ActuatorSettings(backend, calibration, sysfs_root, chip, port, period, timeout)
 
 
 def _mavlink_url_ok(url: str) -> bool:
@@ -313,195 +320,146 @@ def _mavlink_url_ok(url: str) -> bool:
             and 0 < int(port) < 65536)
 
 
-def _intake(t: _Table, baseline: Baseline) -> MissionLimits:
-    """Mission limits; the operating area defaults to where the positioning gives fixes."""
-    d = MissionLimits()
-    payload = t.integer("max_payload_bytes", d.max_payload_bytes, 1024, 64 * 2**20)
-    obstacles = t.integer("max_obstacles", d.max_obstacles, 1, 100_000)
-    vertices = t.integer("max_vertices", d.max_vertices, 3, 10_000_000)
-    margin = t.number("obstacle_margin_m", d.obstacle_margin_m, 0.0, 10_000.0)
-    area = positioning_coverage(baseline)
-    t.used.add("area")
-    if "area" in t.data:
-        value = t.data["area"]
+class _Checks:
+    """What the types cannot say, checked on the decoded file: one line per problem."""
+
+    def __init__(self, where: str, base: Path) -> None:
+        self.where, self.base, self.problems = where, base, []
+
+    def bad(self, key: str, value: object, expected: str) -> None:
+        self.problems.append(problem(self.where, key, value, expected))
+
+    def failed(self, key: str, why: object) -> None:
+        self.problems.append(f"{self.where}: {key} ({why})")
+
+    def vessel(self, ref: str) -> VesselModel | None:
+        candidate = _resolve(self.base, ref)
         try:
-            polygon = Polygon([(float(x), float(y)) for x, y in value])
-            ok = polygon.is_valid and polygon.area > 0 and all(
-                map(math.isfinite, polygon.bounds))
-        except (TypeError, ValueError):
-            ok = False
-        if ok:
-            area = polygon
-        else:
-            t._problem("area", value, "a simple polygon of 3 or more [x, y] pairs")
-    return MissionLimits(payload, obstacles, vertices, area, margin)
+            return load_vessel(candidate if candidate.suffix == ".toml" else ref)
+        except ModelError as exc:
+            self.failed(f"vessel = {ref!r}", exc)
+            return None
 
+    def mission(self, ref: str | None) -> Scenario | None:
+        if ref is None:
+            return None
+        try:
+            return load_scenario(_resolve(self.base, ref))
+        except ScenarioError as exc:
+            self.failed(f"mission = {ref!r}", exc)
+            return None
 
-def _mavlink(t: _Table, base: Path, limits: MissionLimits) -> MavlinkConfig | None:
-    enabled = t.boolean("enabled", False)
-    url = t.string("url", MavlinkConfig.url)
-    if not _mavlink_url_ok(url):
-        t._problem("url", url, "udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, "
-                   "tcpin:HOST:PORT or a serial device path such as /dev/ttyUSB0")
-    baud = t.integer("baud", MavlinkConfig.baud, 1200, 4_000_000)
-    system_id = t.integer("system_id", MavlinkConfig.system_id, 1, 255)
-    rates_t = t.table("rates_hz")
-    rates = {name: rates_t.number(name, rate, 0.0, 100.0)
-             for name, rate in DEFAULT_RATES_HZ.items()}
-    rates_t.finish()
-    key_file = None
-    if "signing_key_file" in t.data:
-        key_file = _resolve(base, t.string("signing_key_file", ""))
-        if enabled:
+    def devices(self, f: DaemonFile) -> None:
+        try:
+            grammar(f.positioning.grammar)
+        except (KeyError, ValueError) as exc:
+            self.failed(f"positioning.grammar = {f.positioning.grammar!r}", exc)
+        for key, build in (("positioning", lambda: f.positioning.baseline),
+                           ("rc", lambda: f.rc.config)):
+            try:
+                build()
+            except ValueError as exc:
+                self.failed(key, exc)
+        if f.actuators.backend == "maestro" and f.actuators.port is None:
+            self.bad("actuators.port", "<missing>", "a string")
+
+    def calibration(self, a: ActuatorSettings, vessel: VesselModel | None) -> ActuatorCalibration:
+        if vessel is not None:
+            try:
+                return ActuatorCalibration.from_limits(
+                    vessel.limits, throttle_channel=a.throttle_channel,
+                    azimuth_channel=a.azimuth_channel)
+            except ValueError as exc:
+                self.failed("actuators", exc)
+        return ActuatorCalibration()
+
+    def limits(self, i: IntakeSection, baseline: Baseline) -> MissionLimits:
+        """Mission limits; the operating area defaults to where the positioning gives fixes."""
+        area = positioning_coverage(baseline)
+        if i.area is not None:
+            polygon = Polygon(i.area)
+            if polygon.is_valid and polygon.area > 0:
+                area = polygon
+            else:
+                self.bad("intake.area", [list(p) for p in i.area],
+                         "a simple polygon of 3 or more [x, y] pairs")
+        return MissionLimits(i.max_payload_bytes, i.max_obstacles, i.max_vertices, area,
+                             i.obstacle_margin_m)
+
+    def learning(self, f: DaemonFile) -> None:
+        rate, learning_rate = f.control.rate_hz, f.learning.rate_hz
+        if learning_rate > rate or not math.isclose(rate / learning_rate,
+                                                    round(rate / learning_rate)):
+            self.failed(f"learning.rate_hz = {learning_rate:g}", "expected a rate that "
+                        f"divides control.rate_hz = {rate:g}")
+
+    def mavlink(self, m: MavlinkSection, limits: MissionLimits) -> MavlinkConfig | None:
+        if not _mavlink_url_ok(m.url):
+            self.bad("mavlink.url", m.url, "udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT, "
+                     "tcpin:HOST:PORT or a serial device path such as /dev/ttyUSB0")
+        key_file = None if m.signing_key_file is None else _resolve(self.base,
+                                                                    m.signing_key_file)
+        if m.enabled and key_file is not None:
             try:
                 load_signing_key(key_file)
             except SigningKeyError as exc:
-                t.problems.append(f"{t.where}: {t._key('signing_key_file')} ({exc})")
-    else:
-        t.used.add("signing_key_file")
-    origin = None
-    if "origin" in t.data:
-        o = t.table("origin")
-        origin = Origin(o.number("lat_deg", None, -90.0, 90.0),
-                        o.number("lon_deg", None, -180.0, 180.0))
-        o.finish()
-    else:
-        t.used.add("origin")
-    if not enabled:
-        return None
-    return MavlinkConfig(url=url, baud=baud, system_id=system_id, rates_hz=rates,
-                         signing_key_file=key_file, origin=origin,
-                         mission=MissionConfig(limits=limits))
+                self.failed("mavlink.signing_key_file", exc)
+        if not m.enabled:
+            return None
+        origin = None if m.origin is None else Origin(m.origin.lat_deg, m.origin.lon_deg)
+        return MavlinkConfig(url=m.url, baud=m.baud, system_id=m.system_id,
+                             rates_hz=msgspec.structs.asdict(m.rates_hz),
+                             signing_key_file=key_file, origin=origin,
+                             mission=MissionConfig(limits=limits))
 
-
-def _zenoh(t: _Table, limits: MissionLimits) -> ZenohConfig | None:
-    enabled = t.boolean("enabled", False)
-    vehicle_id = t.string("vehicle_id", ZenohConfig.vehicle_id)
-    if any(c in vehicle_id for c in "/*$?# "):
-        t._problem("vehicle_id", vehicle_id, "a name without / * $ ? # or spaces")
-        vehicle_id = ZenohConfig.vehicle_id
-    mode = t.string("mode", "peer", ("peer", "client"))
-    listen = t.strings("listen", ZenohConfig.listen)
-    connect = t.strings("connect", ())
-    scouting = t.boolean("multicast_scouting", False)
-    for key, endpoints in (("listen", listen), ("connect", connect)):
-        for endpoint in endpoints:
-            try:
-                session_config(mode, (endpoint,), (), scouting)
-            except ZenohConfigError:
-                t._problem(key, endpoint, "endpoints <protocol>/<address>, e.g. "
-                           "tcp/127.0.0.1:7447")
-    if mode == "client" and not connect:
-        t._problem("connect", [], "a router's endpoint in client mode")
-    if not enabled:
-        return None
-    return ZenohConfig(vehicle_id, mode, listen, connect, scouting, mission_limits=limits)
-
-
-def _foxglove(t: _Table) -> FoxgloveConfig | None:
-    enabled = t.boolean("enabled", False)
-    host = t.string("host", FoxgloveConfig.host)
-    port = t.integer("port", FoxgloveConfig.port, 0, 65535)
-    return FoxgloveConfig(host, port) if enabled else None
+    def zenoh(self, z: ZenohSection, limits: MissionLimits) -> ZenohConfig | None:
+        for key, endpoints in (("listen", z.listen), ("connect", z.connect)):
+            for endpoint in endpoints:
+                try:
+                    session_config(z.mode, (endpoint,), (), z.multicast_scouting)
+                except ZenohConfigError:
+                    self.bad(f"zenoh.{key}", endpoint, "endpoints <protocol>/<address>, e.g. "
+                             "tcp/127.0.0.1:7447")
+        if z.mode == "client" and not z.connect:
+            self.bad("zenoh.connect", [], "a router's endpoint in client mode")
+        if not z.enabled:
+            return None
+        return ZenohConfig(z.vehicle_id, z.mode, z.listen, z.connect, z.multicast_scouting,
+                           mission_limits=limits)
 
 
 def config_from_dict(data: dict, path: Path) -> DaemonConfig:
     """Validate parsed config data; relative paths are resolved against the file's folder."""
-    where, base, problems = str(path), path.parent, []
-    top = _Table(data, "", problems, where)
-    vessel = _vessel(top, base, where)
-    mission = _mission(top, base, where)
-    control = top.table("control")
-    rate = control.number("rate_hz", 10.0, *CONTROL_RATE_HZ)
-    control.finish()
-
-    c = top.table("compass")
-    compass = CompassConfig(
-        c.string("port", None), c.number("heading_sigma_deg", 1.0, 0.0, 45.0, lo_open=True),
-        c.number("stale_s", 1.0, *_bounds("FS_CMP_TMO")),
-        HeadingFrame(c.number("mounting_offset_deg", 0.0, -360.0, 360.0),
-                     c.number("declination_deg", 0.0, -180.0, 180.0),
-                     c.number("x_axis_bearing_deg", 0.0, -360.0, 360.0)))
-    c.finish()
-
-    p = top.table("positioning")
-    p_port = p.string("port", None)
-    g = p.string("grammar", "hexamite-rxc")
+    where = str(path)
+    file, problems = decode(data, DaemonFile, where)
+    if file is None:
+        raise ConfigError("\n".join(problems))
+    checks = _Checks(where, path.parent)
+    vessel = checks.vessel(file.vessel)
+    mission = checks.mission(file.mission)
+    checks.devices(file)
+    checks.learning(file)
     try:
-        grammar(g)
-    except (KeyError, ValueError) as exc:
-        problems.append(f"{where}: positioning.grammar = {g!r} ({exc})")
-    pilots = p.points("pilots", ((0.0, 0.0), (2.0, 0.0)), 2)
-    pilot_ids = (p.integer("pilot_a_id", 1, 0, 255), p.integer("pilot_b_id", 2, 0, 255))
-    side = p.string("water_side", "left", ("left", "right"))
-    try:
-        baseline = Baseline(pilot_ids, pilots, side,  # type: ignore[arg-type]
-                            range_sigma_m=p.number("range_sigma_m", 0.01, 0.0, 1.0, lo_open=True),
-                            max_range_m=p.number("max_range_m", 10.0, 0.0, 100.0, lo_open=True))
-    except ValueError as exc:
-        problems.append(f"{where}: positioning ({exc})")
+        baseline = file.positioning.baseline
+    except ValueError:
         baseline = Baseline()
-    positioning = PositioningConfig(p_port, baseline, g,
-                                    p.number("stale_s", 3.0, *_bounds("FS_POS_TMO")))
-    p.finish()
-    i = top.table("intake")
-    limits = _intake(i, baseline)
-    i.finish()
+    limits = checks.limits(file.intake, baseline)
     if mission is not None:
         try:
             check_mission(scenario_mission(mission), limits)
         except InvalidMissionError as exc:
-            problems.append(f"{where}: mission = {top.data['mission']!r} ({exc})")
-
-    r = top.table("rc")
-    rc = _rc(r)
-    r.finish()
-    a = top.table("actuators")
-    actuators = _actuators(a, vessel)
-    a.finish()
-
-    f = top.table("failsafe")
-    actions = {name: f.string(name, "hold", ACTIONS) for name in FAILSAFES}
-    failsafe = FailsafeConfig(actions, f.number("max_position_std_m", 1.0, 0.0, 100.0,
-                                                lo_open=True),
-                              f.number("max_heading_std_deg", 20.0, 0.0, 180.0, lo_open=True))
-    f.finish()
-
-    learning = top.table("learning")
-    prior_t = learning.table("prior_std")
-    prior_std = {}
-    for name in list(prior_t.data):
-        if name in PARAM_INDEX:
-            prior_std[name] = prior_t.number(name, 0.01, 0.0, lo_open=True)
-    prior_t.used.update(PARAM_INDEX)
-    prior_t.finish()
-    learning_rate = learning.number("rate_hz", 1.0, 0.0, 10.0, lo_open=True)
-    if learning_rate > rate or not math.isclose(rate / learning_rate, round(rate / learning_rate)):
-        problems.append(f"{where}: learning.rate_hz = {learning_rate:g} (expected a rate that "
-                        f"divides control.rate_hz = {rate:g})")
-    learning.finish()
-
-    paths = top.table("paths")
-    state_dir = _resolve(base, paths.string("state_dir", "/var/lib/usv"))
-    log_dir = _resolve(base, paths.string("log_dir", "/var/log/usv"))
-    paths.finish()
-    health_period = top.number("health_period_s", 1.0, 0.1, 60.0)
-    m = top.table("mavlink")
-    mavlink = _mavlink(m, base, limits)
-    m.finish()
-    z = top.table("zenoh")
-    zenoh = _zenoh(z, limits)
-    z.finish()
-    fx = top.table("foxglove")
-    foxglove = _foxglove(fx)
-    fx.finish()
-    top.finish()
+            checks.failed(f"mission = {file.mission!r}", exc)
+    calibration = checks.calibration(file.actuators, vessel)
+    mavlink = checks.mavlink(file.mavlink, limits)
+    zenoh = checks.zenoh(file.zenoh, limits)
+    fx = file.foxglove
+    foxglove = FoxgloveConfig(fx.host, fx.port) if fx.enabled else None
+    problems += checks.problems
     if problems:
         raise ConfigError("\n".join(problems))
     assert vessel is not None
-    return DaemonConfig(path, vessel, mission, rate, compass, positioning, rc, actuators,
-                        failsafe, prior_std, learning_rate, state_dir, log_dir, health_period,
-                        limits, mavlink, zenoh, foxglove)
+    return DaemonConfig(path, file, vessel, mission, calibration, limits, mavlink, zenoh,
+                        foxglove)
 
 
 def load_config(path: str | Path) -> DaemonConfig:

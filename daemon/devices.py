@@ -162,7 +162,7 @@ def actuator_driver(bus: Bus, config: DaemonConfig) -> ActuatorDriver:
     """The output driver of the configured backend, publishing what it sends."""
     cfg = config.actuators
     health = DriverHealth("actuators")
-    neutral = cfg.calibration.neutral_pulses()
+    neutral = config.calibration.neutral_pulses()
     if cfg.backend == "sysfs":
         output = SysfsPwmOutput(neutral, health=health, chip=cfg.chip, root=cfg.sysfs_root)
     else:
@@ -174,7 +174,7 @@ def actuator_driver(bus: Bus, config: DaemonConfig) -> ActuatorDriver:
         if h.samples % 25 == 1 or h.state != "ok":
             _status(bus, h)
 
-    return ActuatorDriver(output, cfg.calibration, health=health, publish=publish,
+    return ActuatorDriver(output, config.calibration, health=health, publish=publish,
                           period_s=cfg.period_s, command_timeout_s=cfg.command_timeout_s,
                           clock=bus.clock.now_ns)
 

@@ -131,7 +131,7 @@ class ModeManager:
             if rc.switch != self._switch:
                 self.ground_mode = None  # the pilot moved the switch: it wins
                 self._switch = rc.switch
-            switch_mode = Mode(self.rc.modes[rc.switch]) if rc.switch else None
+            switch_mode = Mode(getattr(self.rc.modes, rc.switch)) if rc.switch else None
             self._clear("rc_lost")
             self._rc_seen = True
             self._arming_gesture(t_ns, rc, switch_mode)

@@ -7,7 +7,8 @@ fsync, rename, directory fsync), so a power cut leaves the old or the new file. 
 or damaged file gives the defaults and one warning line.
 
 A parameter that a config key also sets (a failsafe timeout, the mission's speeds, the
-vessel's LQR weights) takes that value as its default; the file holds only the values a
+vessel's LQR weights) takes that value as its default (a failsafe timeout's default here is
+the config key's, ``daemon.config`` declares it so); the file holds only the values a
 ground station set, so they win over the config and a config change still applies to the
 others.
 
@@ -65,8 +66,8 @@ def _specs() -> tuple[ParameterSpec, ...]:
         ParameterSpec("NOM_R_DEG", 9.0, 1.0, 45.0, "nominal yaw rate R (deg/s)"),
         ParameterSpec("TRIM_DUR", 5.0, 0.5, 60.0, "trim maneuver duration (s)"),
         ParameterSpec("PLAN_CW", 1.0, 0.05, 1.0, "waypoint cost factor cw (3.146)"),
-        ParameterSpec("FS_RC_TMO", 1.0, 0.1, 10.0, "RC signal-loss failsafe timeout (s)"),
-        ParameterSpec("FS_POS_TMO", 5.0, 1.0, 60.0, "positioning stale failsafe timeout (s)"),
+        ParameterSpec("FS_RC_TMO", 0.25, 0.1, 10.0, "RC signal-loss failsafe timeout (s)"),
+        ParameterSpec("FS_POS_TMO", 3.0, 1.0, 60.0, "positioning stale failsafe timeout (s)"),
         ParameterSpec("FS_CMP_TMO", 1.0, 0.2, 10.0, "compass stale failsafe timeout (s)"),
         ParameterSpec("FS_PLAN_TMO", 60.0, 1.0, 600.0, "planner failsafe timeout (s)"),
         ParameterSpec("PLAN_STALE_M", 0.0, 0.0, 10.0, "re-plan if the vessel moved this far "

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import tomllib
 from pathlib import Path
 
+import msgspec
 import pytest
 
-from daemon.config import ConfigError, load_config
+from algorithms.toml_file import struct_of
+from daemon.config import ConfigError, DaemonFile, load_config
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "usv.toml"
 
@@ -77,3 +80,41 @@ def test_telemetry_problems_are_one_line_each(tmp_path):
     assert any("mavlink.signing_key_file" in line and "chmod 600" in line for line in lines)
     assert any("zenoh.vehicle_id = 'usv/1'" in line for line in lines)
     assert any("zenoh.listen = '7447'" in line for line in lines)
+
+
+EXAMPLE_ONLY = {"learning.prior_std.b3": 0.01}
+"""Keys the example sets to other than their default: it shows how to free a parameter."""
+
+
+def _leaves(cls: type, path: str = ""):
+    """(dotted key, declared default or NODEFAULT, optional table) of every key of ``cls``."""
+    for f in msgspec.structs.fields(cls):
+        key = f"{path}.{f.encode_name}" if path else f.encode_name
+        table = struct_of(f.type)
+        if table is not None and f.default is not None:
+            yield from _leaves(table, key)
+        else:
+            yield key, f.default, table is not None
+
+
+def test_the_example_shows_every_declared_default():
+    """Every key of examples/usv.toml is its declared default (the device ports, which have
+    none, aside); each optional key appears commented out."""
+    text, example = EXAMPLE.read_text(), tomllib.loads(EXAMPLE.read_text())
+    leaves = list(_leaves(DaemonFile))
+    assert len(leaves) > 80
+    for key, default, table in leaves:
+        *parents, leaf = key.split(".")
+        section = example
+        for name in parents:
+            section = section.get(name, {})
+        if default is msgspec.NODEFAULT:
+            assert leaf in section, key
+        elif key in EXAMPLE_ONLY:
+            assert section[leaf] == EXAMPLE_ONLY[key]
+        elif default is None:
+            assert leaf not in section, key
+            if parents != ["learning", "prior_std"]:
+                assert (f"# [{key}]" if table else f"# {leaf} = ") in text, key
+        else:
+            assert section[leaf] == msgspec.json.decode(msgspec.json.encode(default)), key
