@@ -4,7 +4,8 @@ The thruster is reversible and the servo sweeps +-180 deg, so every force has tw
 realisations, (T, delta) and (-T, delta +- pi). The one nearer the current azimuth is taken,
 so the servo never swings half a turn for a sign change of tau_x. Thrust magnitude is
 saturated at the vessel's limit; the servo's slew rate (A.2.2) is applied by
-``slew_azimuth``. Vectorised over a leading batch axis.
+``slew_azimuth``, in one place of each chain: the plant's thruster (``sim.plant``) and the
+boat's output driver (``drivers.actuators``). Vectorised over a leading batch axis.
 """
 
 from __future__ import annotations
@@ -30,11 +31,10 @@ def allocate(
     return np.where(use_flip, -thrust, thrust), target
 
 
-def slew_azimuth(
-    azimuth_now: np.ndarray, target: np.ndarray, dt: float, limits: ActuatorLimits
-) -> np.ndarray:
+def slew_azimuth(azimuth_now: np.ndarray, target: np.ndarray, dt: float,
+                 rate_rad_s: float) -> np.ndarray:
     """The azimuth after moving toward ``target`` for dt at the servo's maximum rate."""
-    step = limits.azimuth_rate_rad_s * dt
+    step = rate_rad_s * dt
     return azimuth_now + np.clip(target - azimuth_now, -step, step)
 
 

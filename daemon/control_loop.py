@@ -23,7 +23,8 @@ them), and then:
   MAX_STALE_REPLANS in a row, then the planner failsafe); else the plan executor
   (maneuver, reference, termination criteria of 3.6.6), the shared control law (3.40)
   and the allocation of (tau_x, tau_y) to signed thrust and an azimuth nearest the
-  current one, saturated and slewed at the servo's rate. Poses, the applied thrust and
+  servo's, saturated (the output driver slews the servo toward it, once, as the plant's
+  thruster does in ``sim.plant``). Poses, the applied thrust and
   times are collected per maneuver and handed to the learner when the maneuver ends;
   redesigned controllers replace those of the remaining maneuvers. The end of the plan is
   the end of the mission: MissionResult, then HOLD.
@@ -39,7 +40,7 @@ from collections import deque
 
 import numpy as np
 
-from algorithms.allocation import allocate, slew_azimuth
+from algorithms.allocation import allocate
 from algorithms.control import wrap_angle
 from algorithms.estimator import Estimate, EstimatorNoise, predict
 from algorithms.execution import PlanExecutor
@@ -120,7 +121,6 @@ class ControlLoop:
                                  config.positioning.stale_s)
         self.every = round(config.control_rate_hz / config.learning_rate_hz)
         self.noise = EstimatorNoise()
-        self.azimuth = 0.0
         self.request_id = 0
         self.execution: Execution | None = None
         self.ticks = 0
@@ -206,7 +206,7 @@ class ControlLoop:
             reason = decision.failsafe or "left AUTO"
             self._end_mission(now, estimate, reason=f"aborted: {reason}")
         throttle, tau = 0.0, (0.0, 0.0)
-        target = self.azimuth
+        target = self._servo_azimuth()
         if decision.mode is Mode.MANUAL and rc is not None and rc.value.signal_ok:
             throttle = rc.value.throttle
             target = rc.value.azimuth * self.limits.azimuth_max_rad
@@ -214,9 +214,7 @@ class ControlLoop:
             throttle, target, tau = self._execute(now, dt, estimate)
         if not decision.armed:
             throttle = 0.0
-        self.azimuth = float(slew_azimuth(np.array(self.azimuth), np.array(target),
-                                          self.period_ns / 1e9, self.limits))
-        self.bus["actuator"].publish(ActuatorCommand(now, float(throttle), self.azimuth, tau))
+        self.bus["actuator"].publish(ActuatorCommand(now, float(throttle), float(target), tau))
         for severity, text in decision.events:
             self.bus["events"].publish(Event(now, severity, "modes", text))
         mode = ModeState(now, decision.mode, decision.armed, decision.failsafe)
@@ -302,6 +300,11 @@ class ControlLoop:
             est.position_std(), est.heading_std(), s.heading_rejected, s.position_rejected))
         return est
 
+    def _servo_azimuth(self) -> float:
+        """Where the servo points: the output driver's last azimuth (0 before it sent one)."""
+        out = self.bus["actuator_output"].latest
+        return 0.0 if out is None else float(out.value.azimuth)
+
     def _health(self, now: int) -> Health:
         def age(name: str) -> float | None:
             latest = self.bus[name].latest
@@ -333,7 +336,7 @@ class ControlLoop:
         nu, eta = est.nu[None, :], est.pose[None, :]
         index = int(ex.executor.k[0])
         tau = ex.executor.command(nu, eta)[0]
-        thrust, target = allocate(tau, np.array(self.azimuth), self.limits)
+        thrust, target = allocate(tau, np.array(self._servo_azimuth()), self.limits)
         out = self.bus["actuator_output"].latest
         applied = (0.0, 0.0)
         if out is not None:
@@ -359,7 +362,7 @@ class ControlLoop:
             float(np.hypot(*(m.end[:2] - est.pose[:2])))))
         if ex.executor.done[0]:
             self._end_mission(now, est, reason="plan complete")
-            return 0.0, self.azimuth, (0.0, 0.0)
+            return 0.0, self._servo_azimuth(), (0.0, 0.0)
         throttle = float(thrust) / float(self.limits.thrust_max)
         return throttle, float(target), (float(tau[0]), float(tau[1]))
 

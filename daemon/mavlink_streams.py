@@ -28,6 +28,7 @@ from algorithms.model import PARAM_NAMES
 from daemon.bus import Bus
 from daemon.messages import (
     ActuatorCommand,
+    ActuatorFeedback,
     Health,
     ManeuverProgress,
     Mission,
@@ -303,7 +304,8 @@ def _vfr_hud(mav: mavlink.MAVLink, view: BusView, t_ms: int) -> list[Any]:
 
 
 def _servo_output(mav: mavlink.MAVLink, view: BusView, t_ms: int) -> list[Any]:
-    cmd: ActuatorCommand | None = view.latest("actuator", ActuatorCommand)
+    """What the output driver sent (the azimuth as slewed, not the control loop's target)."""
+    cmd: ActuatorFeedback | None = view.latest("actuator_output", ActuatorFeedback)
     if cmd is None:
         return []
     throttle_us = round(1500 + 500 * max(-1.0, min(1.0, cmd.throttle)))

@@ -62,7 +62,8 @@ class ModeState:
 
 @dataclass(frozen=True)
 class ActuatorCommand:
-    """What the control loop asks of the thruster: throttle -1..1 and azimuth (rad)."""
+    """What the control loop asks of the thruster: throttle -1..1 and the azimuth (rad) the
+    output driver slews the servo toward."""
 
     t_ns: int
     throttle: float

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
+from algorithms.allocation import slew_azimuth
 from algorithms.model import ActuatorLimits
 from drivers.common import LINK_STATES, CodecError, DriverHealth, RateMeter, record_good_sample
 from drivers.serial_link import SerialLink
@@ -193,13 +194,6 @@ class ActuatorCalibration:
             self.throttle.from_us(pulses_us[self.throttle_channel]),
             self.azimuth.from_us(pulses_us[self.azimuth_channel]),
         )
-
-
-def slew_toward(current: float, target: float, max_step: float) -> float:
-    """``current`` moved toward ``target`` by at most ``max_step`` (exactly to it if in reach)."""
-    if abs(target - current) <= max_step:
-        return target
-    return current + math.copysign(max_step, target - current)
 
 
 # --- Backends --------------------------------------------------------------------------------
@@ -566,7 +560,7 @@ class ActuatorDriver:
             throttle, target = 0.0, self._azimuth
         else:
             throttle, target, _ = command
-        self._azimuth = slew_toward(self._azimuth, target, self.calibration.rate_rad_s * dt)
+        self._azimuth = float(slew_azimuth(self._azimuth, target, dt, self.calibration.rate_rad_s))
         pulses = self.calibration.pulses(throttle, self._azimuth)
         await self._output.set_pulses(pulses)
         return self._sent(now, throttle, target, pulses, not stale)

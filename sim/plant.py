@@ -94,7 +94,7 @@ class Plant:
         """Applied force after saturation and slew over one step; also the slew-limited mask."""
         lim = self.model.limits
         thrust, target = allocate(tau_cmd, state.azimuth, lim)
-        new_az = slew_azimuth(state.azimuth, target, self.dt, lim)
+        new_az = slew_azimuth(state.azimuth, target, self.dt, lim.azimuth_rate_rad_s)
         limited = np.abs(new_az - target) > 1e-12
         state.azimuth = new_az
         return applied_force(thrust, new_az), limited

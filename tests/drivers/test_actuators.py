@@ -7,12 +7,14 @@ import math
 from collections.abc import Callable, Mapping
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
 import drivers.actuators as actuators
-from algorithms.model import ActuatorLimits
+from algorithms.allocation import slew_azimuth
+from algorithms.model import ActuatorLimits, load_vessel
 from drivers.actuators import (
     ActuatorCalibration,
     ActuatorDriver,
@@ -23,9 +25,9 @@ from drivers.actuators import (
     decode_word,
     describe_maestro_errors,
     encode_set_target,
-    slew_toward,
 )
 from drivers.common import DriverHealth
+from sim.plant import Plant, PlantState
 
 RATE = math.radians(95.0)
 
@@ -82,11 +84,11 @@ def test_calibration_takes_the_vessel_models_limits() -> None:
 def test_slew_moves_toward_the_target_by_at_most_the_step(
     current: float, target: float, step: float
 ) -> None:
-    moved = slew_toward(current, target, step)
+    moved = float(slew_azimuth(current, target, 1.0, step))
     assert abs(moved - current) <= step + 1e-12
     assert abs(target - moved) <= abs(target - current) + 1e-12
     if abs(target - current) <= step:
-        assert moved == target
+        assert moved == pytest.approx(target, abs=1e-15)
 
 
 def test_maestro_set_target_matches_the_users_guide_example() -> None:
@@ -239,12 +241,32 @@ async def test_driver_starts_neutral_and_slews_the_azimuth_at_the_rate() -> None
         assert out.throttle == 0.5 and out.target_azimuth_rad == math.pi
     steps = [b - a for a, b in zip([0.0, *azimuths], azimuths, strict=False)]
     assert max(steps) == pytest.approx(RATE * 0.02)
-    assert azimuths[-1] == math.pi  # 180 deg at 95 deg/s takes 1.9 s
+    assert azimuths[-1] == pytest.approx(math.pi, abs=1e-15)  # 180 deg at 95 deg/s: 1.9 s
     assert azimuths[93] < math.pi
     clock.t += 5_000_000_000  # a stalled loop does not leap
     out = await driver.step()
-    assert out.azimuth_rad == math.pi and not out.fresh_command and out.throttle == 0.0
+    assert out.azimuth_rad == azimuths[-1] and not out.fresh_command and out.throttle == 0.0
     assert published[-1][1].state == "no_command"
+
+
+@pytest.mark.asyncio
+async def test_driver_slews_the_servo_as_the_monte_carlo_plant_does() -> None:
+    """The boat's servo slew is the plant's: one slew, at the vessel's rate, per output step
+    (the control loop's command is the target, not slewed again)."""
+    model, clock = load_vessel(), _Clock()
+    driver = ActuatorDriver(_FakeOutput(), ActuatorCalibration.from_limits(model.limits),
+                            health=DriverHealth("out"), clock=clock)
+    await driver.start()
+    plant, state = Plant(model, np.random.default_rng(0), dt=0.02), PlantState.at(1, np.zeros(3))
+    target = 1.2  # rad; the plant's allocation keeps this realisation of the force
+    tau = 0.1 * np.array([[math.cos(target), math.sin(target)]])
+    for _ in range(50):
+        driver.command(0.5, target)
+        clock.t += 20_000_000
+        out = await driver.step()
+        plant.thruster(state, tau)
+        assert out.azimuth_rad == pytest.approx(float(state.azimuth[0]), abs=1e-12)
+    assert out.azimuth_rad == pytest.approx(target)
 
 
 @pytest.mark.asyncio

@@ -53,7 +53,7 @@ def test_servo_slews_at_its_rate_and_thrust_saturates():
     limits = ActuatorLimits(thrust_max=0.5)
     thrust, target = allocate(np.array([[0.0, 2.0]]), np.array([0.0]), limits)
     assert abs(thrust[0]) == pytest.approx(0.5)
-    az = slew_azimuth(np.array([0.0]), target, 0.1, limits)
+    az = slew_azimuth(np.array([0.0]), target, 0.1, limits.azimuth_rate_rad_s)
     assert abs(az[0]) == pytest.approx(math.radians(9.5))
 
 
