@@ -15,10 +15,8 @@ import numpy as np
 import pytest
 
 from algorithms.learning import LearningData
-from daemon.config import load_config
 from daemon.handoff import ManeuverData
-from daemon.messages import Mode, RcInput, Severity
-from daemon.modes import Health, ModeManager
+from daemon.messages import Mode
 from drivers.rc import SwitchPosition
 from tools.sitl import arm, sitl_daemon, wait_for
 
@@ -83,62 +81,22 @@ async def _back_to_hold(world, bus):
 
 
 @pytest.mark.asyncio
-async def test_mode_transitions_arming_and_rc_override(tmp_path):
+async def test_the_sticks_drive_the_outputs_and_every_failsafe_goes_to_hold(tmp_path):
+    """The mode logic's one run through the whole daemon (its cases are test_modes.py):
+    armed MANUAL reaches the PWM outputs, and each fault made at a twin or a worker is its
+    failsafe, HOLD with thrust off, and the vehicle flies again after."""
     async with sitl_daemon(SCENARIO, tmp_path, speed=SPEED) as (world, bus):
         await wait_for(lambda: bus["state"].latest is not None, world.clock, 30.0, "estimate")
-        await _until_mode(world, bus, Mode.HOLD)
-        # AUTO without arming is refused
-        world.rc.set(switch=SwitchPosition.HIGH)
-        await wait_for(lambda: not _mode(bus).armed, world.clock, 2.0, "disarmed")
-        await world.clock.sleep(1.0)
-        assert _mode(bus).mode is Mode.HOLD
-        # MANUAL unarmed: no thrust whatever the sticks say
-        world.rc.set(switch=SwitchPosition.MIDDLE, throttle=0.6)
-        await _until_mode(world, bus, Mode.MANUAL)
-        await world.clock.sleep(1.0)
-        assert bus["actuator"].latest.value.throttle == 0.0
-        world.rc.set(switch=SwitchPosition.LOW, throttle=0.0)
-        await _until_mode(world, bus, Mode.HOLD)
         await arm(world, bus)
-        # MANUAL armed: the sticks drive throttle and azimuth
         world.rc.set(switch=SwitchPosition.MIDDLE, throttle=0.5, azimuth=0.25)
         await _until_mode(world, bus, Mode.MANUAL)
         await wait_for(lambda: abs(world.pwm.inputs().throttle - 0.5) < 0.02, world.clock, 3.0,
                        "manual throttle at the PWM output")
         await wait_for(lambda: abs(world.pwm.inputs().azimuth_rad - 0.25 * math.pi) < 0.02,
                        world.clock, 5.0, "manual azimuth at the PWM output")
-        # HOLD: thrust off
         world.rc.set(switch=SwitchPosition.LOW, throttle=0.0, azimuth=0.0)
         await _until_mode(world, bus, Mode.HOLD)
         await wait_for(lambda: world.pwm.inputs().throttle == 0.0, world.clock, 2.0, "no thrust")
-        # AUTO: a plan request, the plan, thrust
-        requests = bus["plan_request"].subscribe(4)
-        await _auto_and_executing(world, bus)
-        assert requests.get_nowait() is not None
-        # RC override: the first command after the switch reads MANUAL is the pilot's
-        commands = bus["actuator"].subscribe(64)
-        rc_updates = bus["rc"].subscribe(256)
-        world.rc.set(switch=SwitchPosition.MIDDLE, throttle=-0.3, azimuth=0.0)
-        while (await rc_updates.get()).value.switch != "MIDDLE":
-            pass
-        seen_at = bus["rc"].latest.t_ns
-        while True:
-            cmd = await asyncio.wait_for(commands.get(), 2.0)
-            if cmd.t_ns > seen_at:
-                break
-        assert cmd.value.throttle == pytest.approx(-0.3, abs=0.02)
-        assert cmd.t_ns - seen_at <= 1e9 / 10 + 2e6  # within one control period
-        assert _mode(bus).mode is Mode.MANUAL
-        # disarm with the stick gesture in HOLD
-        world.rc.set(switch=SwitchPosition.LOW, throttle=0.0, azimuth=-1.0)
-        await wait_for(lambda: not _mode(bus).armed, world.clock, 5.0, "disarmed")
-
-
-@pytest.mark.asyncio
-async def test_every_failsafe_goes_to_hold_with_an_event(tmp_path):
-    async with sitl_daemon(SCENARIO, tmp_path, speed=SPEED) as (world, bus):
-        await wait_for(lambda: bus["state"].latest is not None, world.clock, 30.0, "estimate")
-        await arm(world, bus)
         events = bus["events"].subscribe(512)
 
         async def check(name: str, inject, restore) -> None:
@@ -196,51 +154,6 @@ async def test_every_failsafe_goes_to_hold_with_an_event(tmp_path):
         # after every failsafe, the vehicle still plans and flies
         await _back_to_hold(world, bus)
         await _auto_and_executing(world, bus)
-
-
-@pytest.mark.asyncio
-async def test_too_uncertain_an_estimate_goes_to_hold(tmp_path):
-    """Fixes lost for less than the stale timeout: the covariance failsafe, not the stale one."""
-    extra = "\n[failsafe]\nmax_position_std_m = 0.04\n"
-    async with sitl_daemon(SCENARIO, tmp_path, speed=SPEED, extra=extra) as (world, bus):
-        await wait_for(lambda: bus["state"].latest is not None, world.clock, 30.0, "estimate")
-        await arm(world, bus)
-        events = bus["events"].subscribe(512)
-
-        def fixes(on: bool):
-            world.positioning.drop_probability = 0.03 if on else 1.0
-
-        # the estimate too uncertain: fixes lost for less than the stale timeout (3 s)
-        async def lose_fixes_briefly():
-            fixes(False)
-            await world.clock.sleep(2.5)
-            fixes(True)
-
-        await _auto_and_executing(world, bus)
-        await _events(bus, events)
-        for _ in range(3):
-            await lose_fixes_briefly()
-            if _mode(bus).failsafe == "covariance":
-                break
-            await world.clock.sleep(0.3)
-        await _until_mode(world, bus, Mode.HOLD, "covariance")
-        texts = await _events(bus, events)
-        assert any("failsafe covariance" in t for t in texts), texts
-        assert not any("positioning_stale" in t for t in texts), texts
-
-
-
-def test_no_rc_at_start_up_is_a_warning_but_losing_it_is_critical():
-    cfg = load_config(Path(__file__).parents[2] / "examples" / "usv.toml")
-    modes = ModeManager(cfg.rc, cfg.failsafe, 1.0, 1.0)
-    health = Health(0.1, 0.1, 0.1, 0.01)
-    first = modes.update(0, None, health)
-    assert [s for s, _ in first.events] == [Severity.WARNING]
-    assert "no RC yet" in first.events[0][1] and first.failsafe == "rc_lost"
-    assert "rc_lost" in (modes.command_mode(Mode.AUTO, "gcs") or "")  # still refused
-    modes.update(1, RcInput(1, True, switch="LOW"), health)
-    lost = modes.update(2, RcInput(2, False, reason="receiver failsafe flag"), health)
-    assert (Severity.CRITICAL, "failsafe rc_lost: receiver failsafe flag -> HOLD") in lost.events
 
 
 @pytest.mark.asyncio

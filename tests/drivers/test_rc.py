@@ -6,6 +6,7 @@ import asyncio
 import contextlib
 
 import pytest
+from driver_harness import FakeClock, until
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -272,7 +273,7 @@ class _Chunks:
 
 @pytest.mark.asyncio
 async def test_receiver_publishes_states_and_declares_silence_lost() -> None:
-    source = _Chunks()
+    source, clock = _Chunks(), FakeClock()
     published: list[tuple[object, DriverHealth]] = []
     config = RcConfig(timeout_s=0.04)
     health = DriverHealth("rc")
@@ -282,19 +283,23 @@ async def test_receiver_publishes_states_and_declares_silence_lost() -> None:
         config,
         health=health,
         publish=lambda s, h: published.append((s, h)),
+        clock=clock.now_ns,
+        sleep=clock.sleep,
     )
     task = asyncio.create_task(receiver.run())
-    await asyncio.sleep(0.03)
+    await clock.advance(0.03)
     assert receiver.state.loss is RcLoss.NO_SIGNAL
     source.queue.put_nowait(b"\n1500 1500 2000 1500 1500 1500\n")
-    await asyncio.sleep(0.005)
-    assert receiver.state.signal_ok and receiver.state.throttle == 1.0
+    await until(lambda: receiver.state.signal_ok)
+    assert receiver.state.throttle == 1.0
     assert health.samples == 1 and health.state == "ok"
-    await asyncio.sleep(0.08)
+    await clock.advance(0.03)  # within the timeout: still live
+    assert receiver.state.signal_ok
+    await clock.advance(0.05)
     assert receiver.state.loss is RcLoss.TIMEOUT and health.state == "signal_lost"
     source.queue.put_nowait(b"1500 1500 1500 1500 1000 1500\n")
-    await asyncio.sleep(0.005)
-    assert receiver.state.signal_ok and receiver.state.switch is SwitchPosition.LOW
+    await until(lambda: receiver.state.signal_ok)
+    assert receiver.state.switch is SwitchPosition.LOW
     assert published[-1][1].samples == 2 and published[-1][1] is not health
     task.cancel()
     with pytest.raises(asyncio.CancelledError):
