@@ -118,3 +118,11 @@ def test_the_example_shows_every_declared_default():
                 assert (f"# [{key}]" if table else f"# {leaf} = ") in text, key
         else:
             assert section[leaf] == msgspec.json.decode(msgspec.json.encode(default)), key
+
+
+def test_the_declarations_are_a_json_schema_with_their_defaults_and_bounds():
+    schema = msgspec.json.schema(DaemonFile)
+    compass = schema["$defs"]["CompassConfig"]
+    assert compass["required"] == ["port"] and compass["additionalProperties"] is False
+    assert compass["properties"]["stale_s"] == {"type": "number", "minimum": 0.2,
+                                                "maximum": 10.0, "default": 1.0}
