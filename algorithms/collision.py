@@ -36,7 +36,7 @@ from algorithms.error_stats import (
     plan_controllers,
     termination_index,
 )
-from algorithms.gate_kernel import NONFINITE, STOPPED, gated_leg
+from algorithms.gate_kernel import NO_MEMORY, NONFINITE, STOPPED, gated_leg
 from algorithms.maneuvers import Maneuver, Plan
 from algorithms.model import VesselModel
 from algorithms.obstacles import Footprint, ObstacleMap
@@ -183,11 +183,20 @@ def leg_with_gates(
     f_global: np.ndarray,
     max_step: float = 0.5,
     stop_below: float = -math.inf,
-) -> tuple[LegPrediction, float] | None:
-    """One maneuver of Algorithm 7 (steps 5-13): the leg's prediction and log P(no hit on
-    this leg), or None as soon as that falls below ``stop_below`` (the planner's bound
-    beyond which the child is dominated anyway). Raises ValueError where the prediction is
-    not finite.
+    memory: np.ndarray = NO_MEMORY,
+    refined: bool = True,
+) -> tuple[LegPrediction, float, np.ndarray] | None:
+    """One maneuver of Algorithm 7 (steps 5-13): the leg's prediction, log P(no hit on
+    this leg) and the gate memory at its end, or None as soon as log P(no hit) falls below
+    ``stop_below`` (the planner's bound beyond which the child is dominated anyway). Raises
+    ValueError where the prediction is not finite.
+
+    ``memory`` is the previous leg's (``NO_MEMORY`` at the plan's start): the last gate
+    so far, on which the next gate's hit probability is conditioned
+    (``gate_kernel.conditioned_hit``), each constraint linearised at its design point
+    (``gate_kernel.design_point_row``). ``refined=False`` gives the thesis's gates,
+    linearised at the mean and unconditioned (3.144), which count the tail each cut
+    leaves again at the next gate: 1.3-1.8x over past a wall (benchmarks/wall_gates.py).
 
     The error is predicted as ``predict_leg`` does with ``linearize="mean-path"`` (the mean
     relinearised where it is large, the covariance through the trim's cached propagators),
@@ -216,17 +225,17 @@ def leg_with_gates(
     out_mean = np.empty((len(taus), 6))
     out_cov = np.empty((len(taus), 6, 6))
     edges = obstacles.edges
-    status, log_clear, mean, cov = gated_leg(
+    status, log_clear, mean, cov, memory = gated_leg(
         mean, np.ascontiguousarray(cov), prev_nu, m.nu_r, m.start, m.duration, start_time,
         dt_obs, max_step, -1 if index is None else index, f_global, dyn.A0, dyn.d, dyn.W,
         *_step_propagators(dyn, max_step), 0.5 * footprint.length, 0.5 * footprint.width,
-        edges.edges, edges.starts, stop_below, out_mean, out_cov)
+        edges.edges, edges.starts, stop_below, out_mean, out_cov, memory, refined)
     if status == STOPPED:
         return None
     if status == NONFINITE:
         raise ValueError(f"the predicted error on maneuver '{m.letter}' is not finite: the "
                          "plan leaves the model's domain")
-    return LegPrediction(taus, out_mean, out_cov, mean, cov), log_clear
+    return LegPrediction(taus, out_mean, out_cov, mean, cov), log_clear, memory
 
 
 def _step_propagators(dyn: ManeuverDynamics, h: float) -> tuple[np.ndarray, ...]:
@@ -247,8 +256,10 @@ def plan_collision_probability(
     *,
     dt_obs: float | None = None,
     controllers: tuple[Controller, ...] | None = None,
+    refined: bool = True,
 ) -> float:
-    """Phit of (3.144) for a whole plan (Algorithm 7), leg by leg as the planner does it.
+    """Phit of (3.144) for a whole plan (Algorithm 7), leg by leg as the planner does it,
+    each gate conditioned on the previous one (``refined``, see ``leg_with_gates``).
 
     dt_obs defaults to (3.142) for the vessel's forward trim b at the plan's speed.
     """
@@ -260,9 +271,11 @@ def plan_collision_probability(
     if dt_obs is None:
         dt_obs = forward_sample_time(model, max(abs(m.nu_r[0]) for m in plan.maneuvers))
     mean, cov, prev_nu, log_clear = np.zeros(6), np.zeros((6, 6)), plan.start_nu, 0.0
+    memory = NO_MEMORY
     for m, start, ctrl in zip(plan.maneuvers, plan.starts, controllers, strict=True):
-        leg, lc = leg_with_gates(m, dyns[id(ctrl)], prev_nu, mean, cov, start_time=start,
-                                 dt_obs=dt_obs, obstacles=obstacles, footprint=footprint,
-                                 f_global=f_global)
+        leg, lc, memory = leg_with_gates(
+            m, dyns[id(ctrl)], prev_nu, mean, cov, start_time=start, dt_obs=dt_obs,
+            obstacles=obstacles, footprint=footprint, f_global=f_global, memory=memory,
+            refined=refined)
         mean, cov, prev_nu, log_clear = leg.end_mean, leg.end_cov, m.nu_r, log_clear + lc
     return float(-np.expm1(log_clear))

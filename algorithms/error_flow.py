@@ -183,8 +183,11 @@ def switch(mean: np.ndarray, cov: np.ndarray, nu_r: np.ndarray, start: np.ndarra
     shift by the dynamics linearised at the leg's end mean (transport only when the switch
     is early), then mapped by the criterion (``error_stats.termination_map``): a run that
     is behind by x ends x / u later, while its pose moves at its velocity relative to the
-    end pose.
+    end pose. A covariance larger than 6x6 carries constant states beyond the error's six
+    (the gate memory of ``gate_kernel.gated_leg``): their cross-covariance goes through
+    the same maps.
     """
+    n = cov.shape[0]
     index = ALONG if along_track else HEADING
     end = reference_pose(start, nu_r, duration)
     rel = np.zeros(3)
@@ -213,8 +216,8 @@ def switch(mean: np.ndarray, cov: np.ndarray, nu_r: np.ndarray, start: np.ndarra
         ce, se = math.cos(end[2]), math.sin(end[2])
         fx = ce * f_global[0] + se * f_global[1]
         fy = -se * f_global[0] + ce * f_global[1]
-        A = jacobian(A0, nu_r, start_mean, fx, fy)
-        cov = flow_cov(cov, A, W, shift, shift > 0)
+        A = embed(jacobian(A0, nu_r, start_mean, fx, fy), n, 0.0)
+        cov = flow_cov(cov, A, embed(W, n, 0.0), shift, shift > 0)
     # The transported errors are in the reference frame at T + shift, turned by r_r shift
     # from the end pose's frame, in which the criterion is tested and the next maneuver
     # starts; there the vehicle moves at its velocity turned by its heading relative to it.
@@ -230,4 +233,16 @@ def switch(mean: np.ndarray, cov: np.ndarray, nu_r: np.ndarray, start: np.ndarra
         for i in range(3):
             T[3 + i, index] -= vel[i] / rate
         M = matmul(T, M)
-    return out, sandwich(M, cov)
+    return out, sandwich(embed(M, n, 1.0), cov)
+
+
+@njit(cache=True)
+def embed(A: np.ndarray, n: int, diagonal: float) -> np.ndarray:
+    """A (6, 6) in the top-left block of an (n, n) matrix with ``diagonal`` beyond it."""
+    out = np.zeros((n, n))
+    for a in range(n):
+        out[a, a] = diagonal
+    for a in range(6):
+        for b in range(6):
+            out[a, b] = A[a, b]
+    return out

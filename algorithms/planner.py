@@ -44,6 +44,7 @@ from algorithms.error_stats import (
     predict,
     reference_pose,
 )
+from algorithms.gate_kernel import NO_MEMORY
 from algorithms.heuristic import Heuristic, corner_waypoints
 from algorithms.hull_geometry import hull_touches
 from algorithms.maneuvers import (
@@ -220,6 +221,9 @@ class _Node:
     T: float
     T_cost: float
     log_clear: float
+    memory: np.ndarray = field(default_factory=lambda: NO_MEMORY)
+    """The last gate so far, on which the next leg's first gate is conditioned
+    (``collision.leg_with_gates``)."""
 
     def cost(self, time_only: bool, p_goal: float = 1.0) -> float:
         """T / ((1 - Phit) p_goal); p_goal 1 for a plan that goes on."""
@@ -363,7 +367,7 @@ class _Search:
         above (Phit only grows along the legs)."""
         p = self.problem
         mean, cov, nu, T = parent.mean, parent.cov, parent.nu, parent.T
-        T_cost, log_clear = parent.T_cost, parent.log_clear
+        T_cost, log_clear, memory = parent.T_cost, parent.log_clear, parent.memory
         T_end = T_cost + sum((p.cw if m.letter == "w" else 1.0) * m.duration for m in ms)
         # below this log P(no hit) the cost is above g_max (with a margin for rounding)
         floor = math.log(T_end / g_max) - 1e-9 if 0.0 < g_max < math.inf else -math.inf
@@ -375,12 +379,12 @@ class _Search:
                             m, self.dyn[m.letter], nu, mean, cov, start_time=T,
                             dt_obs=self.dt_obs, obstacles=self.obstacles,
                             footprint=p.footprint, f_global=self.f_global, max_step=p.max_step,
-                            stop_below=floor - log_clear)
+                            stop_below=floor - log_clear, memory=memory)
                 except (ValueError, np.linalg.LinAlgError):
                     return None
                 if out is None:
                     return None
-                leg, lc = out
+                leg, lc, memory = out
                 mean, cov, log_clear = leg.end_mean, leg.end_cov, log_clear + lc
                 if not (np.all(np.isfinite(cov)) and np.all(np.isfinite(mean))
                         and abs(mean[HEADING]) < MAX_MEAN_HEADING):
@@ -388,7 +392,7 @@ class _Search:
             nu, T = m.nu_r, T + m.duration
             T_cost += (p.cw if m.letter == "w" else 1.0) * m.duration
         end = _end(ms[-1]) if end is None else end
-        return _Node(parent_id, ms, end, nu, mean, cov, T, T_cost, log_clear)
+        return _Node(parent_id, ms, end, nu, mean, cov, T, T_cost, log_clear, memory)
 
 
 @njit(cache=True)
@@ -480,7 +484,7 @@ def plan(problem: PlanningProblem, *, time_only: bool = False,
                           "and the goal for a hull of this width")
     start_nu = search.trims[problem.start_letter].nu
     nodes = [_Node(-1, (), np.asarray(problem.start, float), start_nu, np.zeros(6),
-                   np.zeros((6, 6)), 0.0, 0.0, 0.0)]
+                   np.zeros((6, 6)), 0.0, 0.0, 0.0, NO_MEMORY)]
     pending: list[tuple[int, str | Approach, float, np.ndarray, float, tuple]] = []
     cells: list[tuple] = [()]  # each node's search cell (the start's is never looked up)
     queue: list[tuple[float, int, int, int]] = [(h0, 0, _NODE, 0)]

@@ -6,9 +6,12 @@
    nonlinear plant, hull contact tested every control period: Phit as the planner predicts
    it, the measured rate with its 95% Clopper-Pearson interval, and the ratio; then robust
    against time-only. On the scenarios' actuator, the vessel's real one; ``--ideal`` on the
-   thesis's ideal actuator (``Scenario.ideal_actuator``).
+   thesis's ideal actuator (``Scenario.ideal_actuator``). Phit is the planner's, each gate
+   conditioned on the previous one (issue 16), beside the pre-fix unconditioned (3.144) of
+   the same plan; the verdict is issue 16's target (``verdict``). ``--gates-only`` skips 1.
 
-    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/collision_vs_montecarlo.py [RUNS] [--ideal]
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/collision_vs_montecarlo.py [RUNS] \
+        [--ideal] [--gates-only]
 """
 
 from __future__ import annotations
@@ -17,13 +20,13 @@ import sys
 
 import numpy as np
 
-from algorithms.collision import survival_probability
+from algorithms.collision import plan_collision_probability, survival_probability
 from algorithms.error_stats import plan_controllers, predict
 from algorithms.obstacles import ObstacleMap
 from algorithms.plan_io import format_plan
 from algorithms.planner import PlanningProblem, plan
 from algorithms.scenario import load_scenario
-from sim.collisions import clopper_pearson, hull_contact
+from sim.collisions import clopper_pearson, hull_contact, verdict
 from sim.montecarlo import run_plan
 from sim.system2 import A2, W2, survival
 from tools.progress import simulated
@@ -55,12 +58,6 @@ def part1(runs: int) -> None:
               f"{50 / np.sqrt(runs):.2f} points)\n    pred/MC {marks}")
 
 
-def _verdict(pred: float, rate: float) -> str:
-    if rate <= 0.01:
-        return "measured <= 1%"
-    return "within 1.5x" if 1 / 1.5 <= pred / rate <= 1.5 else "OUTSIDE 1.5x"
-
-
 def part2(runs: int, ideal: bool = False) -> None:
     print(f"\nAlgorithm 7 vs {runs}-run Monte Carlo of the nonlinear plant (hull contact, "
           f"{'ideal' if ideal else 'real'} actuator)")
@@ -84,11 +81,14 @@ def part2(runs: int, ideal: bool = False) -> None:
             lo, hi = clopper_pearson(hits, runs)
             rate = hits / runs
             rates[time_only] = (rate, lo, hi, res.duration, res.p_hit)
+            pre_fix = plan_collision_probability(p, sc.vessel, obstacles, problem.footprint,
+                                                 refined=False)
             ratio = res.p_hit / rate if rate > 0 else float("nan")
             print(f"  {name:16s} {'time-only' if time_only else 'robust':9s} "
-                  f"{format_plan(p)}\n    T {res.duration:5.1f} s  predicted {res.p_hit:6.2%}  "
-                  f"measured {rate:6.2%} [{lo:.2%}, {hi:.2%}]  ratio {ratio:5.2f}  "
-                  f"{_verdict(res.p_hit, rate)}")
+                  f"{format_plan(p)}\n    T {res.duration:5.1f} s  predicted {res.p_hit:6.2%} "
+                  f"(pre-fix {pre_fix:6.2%})  measured {rate:6.2%} [{lo:.2%}, {hi:.2%}]  "
+                  f"ratio {ratio:5.2f} (pre-fix {pre_fix / rate if rate > 0 else np.nan:5.2f})"
+                  f"  {verdict(res.p_hit, rate)}")
         table.append((name, rates[False], rates[True]))
     print("\nRobust vs time-only (measured collision rate, 95% interval)")
     print(f"  {'scenario':16s} {'robust T':>8s} {'rate':>22s} | {'time-only T':>11s} "
@@ -100,7 +100,8 @@ def part2(runs: int, ideal: bool = False) -> None:
 
 
 if __name__ == "__main__":
-    args = [a for a in sys.argv[1:] if a != "--ideal"]
-    n = int(args[0]) if args else 2000
-    part1(10 * n)
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
+    n = int(args[0]) if args else 5000
+    if "--gates-only" not in sys.argv[1:]:
+        part1(10 * n)
     part2(n, ideal="--ideal" in sys.argv[1:])

@@ -39,11 +39,11 @@ from algorithms.error_stats import plan_controllers, predict
 from algorithms.obstacles import Footprint, ObstacleMap
 from algorithms.plan_io import parse_plan
 from algorithms.scenario import load_scenario
-from sim.collisions import clopper_pearson, hull_contact
+from sim.collisions import clopper_pearson, hull_contact, verdict
 from sim.montecarlo import run_plan
 from sim.plant import with_drag
 
-CLEARANCES = (0.55, 0.6, 0.65)
+CLEARANCES = (0.5, 0.55, 0.6, 0.65, 0.7, 0.75)
 """Wall edge at Y = -D (m); the hull's starboard side is at -0.125 on the reference."""
 SPARSER = (1.0, 2.0, 5.0)
 """Gate spacings tried, in multiples of (3.142)'s."""
@@ -58,21 +58,28 @@ def main(runs: int) -> None:
     controllers = plan_controllers(sc.vessel, plan)
     print(f"islands_current's time-only plan {plan.duration:.0f} s past a wall from X = -1 to "
           f"8 m; {runs}-run Monte Carlo; gate spacing {dt_obs:.2f} s x {SPARSER}")
+    print("  predicted: gates conditioned on the previous one at spacings x "
+          f"{SPARSER}, then the pre-fix unconditioned gates at (3.142)'s; ratios are the "
+          "conditioned's (pre-fix's) at (3.142)'s spacing")
     for D in CLEARANCES:
         wall = ObstacleMap((Polygon([(-1.0, -D), (8.0, -D), (8.0, -D - 1.0), (-1.0, -D - 1.0)]),))
         predicted = [plan_collision_probability(plan, sc.vessel, wall, footprint,
                                                 dt_obs=k * dt_obs) for k in SPARSER]
+        pre_fix = plan_collision_probability(plan, sc.vessel, wall, footprint, dt_obs=dt_obs,
+                                             refined=False)
         cells = []
         for label, truth in (("plant", sc.vessel), ("no drag", with_drag(sc.vessel, 0.0))):
             mc = run_plan(plan, controllers, truth, runs=runs, samples=(pred.maneuver, pred.tau),
                           seed=4, contact=hull_contact(wall, footprint))
             hits = int(np.isfinite(mc.first_contact).sum())
             lo, hi = clopper_pearson(hits, runs)
-            cells.append(f"{label} {hits / runs:6.2%} [{lo:.2%}, {hi:.2%}] "
-                         f"ratio {predicted[0] / max(hits / runs, 1e-12):4.2f}")
+            rate = max(hits / runs, 1e-12)
+            cells.append(f"{label} {hits / runs:6.2%} [{lo:.2%}, {hi:.2%}] ratio "
+                         f"{predicted[0] / rate:4.2f} ({pre_fix / rate:4.2f}) "
+                         f"{verdict(predicted[0], hits / runs)}")
         print(f"  wall at Y = -{D:.2f}: predicted " + " / ".join(f"{p:6.2%}" for p in predicted)
-              + " | measured " + " | ".join(cells))
+              + f" (pre-fix {pre_fix:6.2%})\n    measured " + "\n             ".join(cells))
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 3000)
+    main(int(sys.argv[1]) if len(sys.argv) > 1 else 5000)

@@ -26,3 +26,13 @@ def clopper_pearson(hits: int, runs: int, level: float = 0.95) -> tuple[float, f
     low = 0.0 if hits == 0 else float(beta.ppf(alpha / 2, hits, runs - hits + 1))
     high = 1.0 if hits == runs else float(beta.ppf(1 - alpha / 2, hits + 1, runs - hits))
     return low, high
+
+
+def verdict(predicted: float, measured: float) -> str:
+    """A predicted collision probability against the measured rate, by issue 16's target:
+    within 1.25x from 1% to 60% measured, within 1.5x from 0.2% to 1%."""
+    if not 0.002 <= measured <= 0.6:
+        return "outside the 0.2-60% band"
+    band = 1.25 if measured >= 0.01 else 1.5
+    ok = 1 / band <= predicted / measured <= band
+    return f"within {band}x" if ok else f"OUTSIDE {band}x"

@@ -24,7 +24,7 @@ from algorithms.error_stats import (
     HEADING,
     predict_leg,
 )
-from algorithms.gate_kernel import gate_update, gated_leg, hull_gates, leg_samples
+from algorithms.gate_kernel import NO_MEMORY, gate_update, gated_leg, hull_gates, leg_samples
 from algorithms.maneuvers import Maneuver
 from algorithms.obstacles import Footprint, ObstacleMap
 from sim.system2 import A2, C2, W2  # System 2 of 3.7.1: x = [v, r, y, psi]
@@ -114,10 +114,10 @@ def _frozen_leg(obstacles: ObstacleMap, dt_obs: float, cov: np.ndarray):
     out_mean, out_cov = np.empty((len(taus), 6)), np.empty((len(taus), 6, 6))
     eye, zero = np.eye(6), np.zeros((6, 6))
     e = obstacles.edges
-    status, log_clear, _, _ = gated_leg(
+    status, log_clear, _, _, _ = gated_leg(
         np.zeros(6), cov, nu, nu, np.zeros(3), 20.0, 0.0, dt_obs, 0.5, -1, np.zeros(2), zero,
         np.zeros(6), zero, np.eye(13), eye, zero, eye, zero, eye, zero, 0.625, 0.125, e.edges,
-        e.starts, -np.inf, out_mean, out_cov)
+        e.starts, -np.inf, out_mean, out_cov, NO_MEMORY, True)
     return status, log_clear, taus, out_cov
 
 
@@ -144,14 +144,15 @@ def test_a_wall_alongside_is_gated_at_both_ends_of_the_hull():
     e = ObstacleMap((Polygon([(-3, 0.325), (3, 0.325), (3, 0.6), (-3, 0.6)]),)).edges
     cov = np.diag([1e-4, 1e-4, 1e-4, 1e-3, 4e-3, 0.02])
     h, limit = np.empty((5, 6)), np.empty(5)
-    n = hull_gates(np.zeros(3), np.zeros(6), cov, 0.625, 0.125, e.edges, e.starts, h, limit)
+    n = hull_gates(np.zeros(3), np.zeros(6), cov, 0.625, 0.125, e.edges, e.starts, h, limit,
+                   False)
     assert n == 2
     assert h[:n, CROSS] == pytest.approx([1.0, 1.0])
     assert sorted(h[:n, HEADING]) == pytest.approx([-0.625, 0.625])
     assert limit[:n] == pytest.approx([0.2, 0.2])
     # Far beyond reach of the error, nothing is gated.
     assert hull_gates(np.zeros(3), np.zeros(6), cov * 1e-4, 0.625, 0.125, e.edges, e.starts,
-                      h, limit) == 0
+                      h, limit, True) == 0
 
 
 @pytest.mark.parametrize("letter", ["a", "b", "d", "h"])
@@ -164,9 +165,9 @@ def test_the_compiled_leg_without_obstacles_is_the_mean_path_prediction(letter):
     L = rng.normal(size=(6, 6)) * 0.02
     mean, cov, prev = rng.normal(size=6) * 0.01, L @ L.T, TRIMS["e"].nu
     f = np.array([0.0, -0.002])
-    leg, log_clear = leg_with_gates(m, dyn, prev, mean, cov, start_time=3.0, dt_obs=2.0,
-                                    obstacles=ObstacleMap(()), footprint=Footprint(),
-                                    f_global=f)
+    leg, log_clear, _ = leg_with_gates(m, dyn, prev, mean, cov, start_time=3.0, dt_obs=2.0,
+                                       obstacles=ObstacleMap(()), footprint=Footprint(),
+                                       f_global=f)
     ref = predict_leg(m, dyn, prev, mean, cov, np.arange(0.0, 5.0, 0.5), f_global=f,
                       max_step=0.5, linearize="mean-path")
     assert log_clear == 0.0
@@ -182,6 +183,6 @@ def test_a_leg_stops_once_its_survival_falls_below_the_floor():
     cov = np.diag([1e-4, 1e-4, 1e-4, 1e-3, 4e-3, 0.01])
     kw = dict(start_time=0.0, dt_obs=2.0, obstacles=wall, footprint=Footprint(),
               f_global=np.zeros(2))
-    _, log_clear = leg_with_gates(m, dyn, trim.nu, np.zeros(6), cov, **kw)
+    _, log_clear, _ = leg_with_gates(m, dyn, trim.nu, np.zeros(6), cov, **kw)
     assert log_clear < -0.1
     assert leg_with_gates(m, dyn, trim.nu, np.zeros(6), cov, stop_below=-0.1, **kw) is None
