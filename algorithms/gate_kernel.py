@@ -367,8 +367,9 @@ def hull_rows(x: float, y: float, psi: float, c: float, s: float, hx: float, hy:
     ``only``: per obstacle, its nearest hull point, then each corner (rows obstacle by
     obstacle, 5 each), with the reference frame's cos c and sin s. Fills h_out (n, 6), the
     distances d_out (n,) and bend_out (n,), u . (p - centre) of each hull point p: turned
-    by a heading error psi the point moves toward the obstacle by h[HEADING] sin psi +
-    bend (cos psi - 1), of which the row keeps the first order; returns n."""
+    by a heading error psi a corner moves toward the obstacle by h[HEADING] sin psi +
+    bend (cos psi - 1), of which the row keeps the first order (NaN for a nearest point
+    along an edge, which slides toward a corner as the hull turns); returns n."""
     k = starts.shape[0] - 1
     corners = np.empty((4, 2))
     _hull_corners(x, y, psi, hx, hy, corners)
@@ -395,6 +396,13 @@ def hull_rows(x: float, y: float, psi: float, c: float, s: float, hx: float, hy:
             _constraint_row(c, s, ux, uy, px - x, py - y, h_out[n])
             d_out[n] = d
             bend_out[n] = ux * (px - x) + uy * (py - y)
+            if j == 0:  # a point along an edge slides as the hull turns: no bend to it
+                corner = False
+                for c_i in range(4):
+                    if abs(px - corners[c_i, 0]) + abs(py - corners[c_i, 1]) < 1e-9:
+                        corner = True
+                if not corner:
+                    bend_out[n] = math.nan
             n += 1
     return n
 
@@ -508,7 +516,7 @@ def hull_gates(ref: np.ndarray, mean: np.ndarray, cov: np.ndarray, hx: float, hy
         # numba's shape-mismatch error message, string formatting and all
         for j in range(6):
             h_out[a, j] = h[i, j]
-        if curved:
+        if curved and math.isfinite(bend[i]):
             h_out[a, HEADING], reach_d = design_point_row(h[i], bend[i], d[i], cov)
         else:
             reach_d = d[i]
