@@ -89,8 +89,10 @@ def at_switch(pred: ErrorPrediction) -> np.ndarray:
     maneuver's tau = 0, the plan's last sample) is ``error_flow.switch``'s, the criterion's
     component exactly zero, mean and variance; the Monte Carlo samples every run at the
     plant step where its executor found the criterion met (``run_plan``), so within one
-    step of it (at most u dt of along-track at dt = 0.02 s, 3 mm at 0.15 m/s). A ratio of
-    sds there compares the prediction's zero with that step.
+    step of it (at most u dt of along-track at dt = 0.02 s, 3 mm at 0.15 m/s; more for a
+    run already past the end when the criterion arms, which the prediction's switch puts
+    at the arming time yet zeroes). A ratio of sds there compares the prediction's zero
+    with that remainder.
     """
     first = np.r_[True, pred.maneuver[1:] != pred.maneuver[:-1]]
     switch_sample = (first & (np.arange(len(pred.t)) > 0)) | (

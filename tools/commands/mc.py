@@ -130,7 +130,8 @@ def run(args: argparse.Namespace) -> int:
             unit, scale = ("deg", np.degrees(1.0)) if name == "heading" else ("mm", 1e3)
             print(f"         held at zero by the termination criterion at {a.at_switches} "
                   f"switches (the plan's end among them): Monte Carlo sd there up to "
-                  f"{scale * a.switch_sd_mc:.2f} {unit}, the executor's step past it")
+                  f"{scale * a.switch_sd_mc:.2f} {unit} (one plant step past the "
+                  f"criterion, more where a run was past the end when it armed)")
         if name == "along":
             print(ALONG_NOTE)
     if args.json:
