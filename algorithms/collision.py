@@ -13,7 +13,12 @@ normal of equal mean and covariance (``gate_kernel.gate_update``). The thesis pr
 row by sqrt(Vd/V); here the whole state's mean and covariance are those of the truncated
 joint normal (every other state regresses linearly on y), which is what "a normal of equal
 mean and variance" means for the joint distribution and what numerical integration of the
-truncated density confirms (tests/algorithms/test_collision.py). The planner evaluates
+truncated density confirms (tests/algorithms/test_collision.py). The probability of each
+gate is not the thesis's marginal under that cut distribution, whose tail beyond the last
+limit the next gate would count again (1.3-3.9x over past a wall), but conditioned on the
+previous gate under the prediction without cuts, with each hull corner's constraint
+linearised at its design point (issue 16, ``gate_kernel.conditioned_hit`` and
+``design_point_row``; ``refined=False`` gives the thesis's). The planner evaluates
 Algorithm 7 on every candidate leg, so its sample loop runs compiled
 (``algorithms.gate_kernel``).
 """

@@ -2,7 +2,8 @@
 
 A node is a plan: its maneuvers, the reference pose at its end, and the predicted error
 distribution there (mean, covariance) with the log-probability of having cleared every
-obstacle gate so far. Children add one trim held for the trim duration, or, for every
+obstacle gate so far and the last gate's memory, on which the next leg's first gate is
+conditioned. Children add one trim held for the trim duration, or, for every
 waypoint, the alignment trim and the straight leg to it (3.4.2). A child whose nominal hull
 touches an obstacle is discarded; otherwise only its new legs are predicted (Algorithm 5
 with the gates of Algorithm 7, ``algorithms.collision.leg_with_gates``), and its cost is the

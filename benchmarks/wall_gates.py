@@ -24,6 +24,11 @@ calculus over-counts its own events, by 1.3-2x, more as the risk gets smaller; t
 continuous-time absorption of Algorithm 6 applied to the dominant row (the stern corner
 swinging with the heading error) over-counts too, but less.
 
+With each gate conditioned on the previous one and the corners' constraints linearised
+at their design points (issue 16) the prediction is 0.96-1.10x the plant's rate from 43%
+to 6.6% and within 0.94-1.07x of the plant without drag at every clearance (5,000 runs);
+the pre-fix column is the thesis's gates on the same plan.
+
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/wall_gates.py [RUNS]
 """
 
