@@ -45,7 +45,7 @@ from algorithms.convergence import (
     start,
 )
 from algorithms.error_stats import HEADING, ManeuverDynamics, termination_index
-from algorithms.gate_kernel import OK, gated_leg
+from algorithms.gate_kernel import NO_MEMORY, OK, gated_leg
 from algorithms.maneuvers import Maneuver, Plan
 from algorithms.model import PARAM_INDEX, PARAM_NAMES, VesselModel
 from algorithms.obstacles import Footprint, ObstacleMap
@@ -203,33 +203,46 @@ def _propagators(A0: np.ndarray, d: np.ndarray, S1T: np.ndarray, W: np.ndarray, 
 
 @njit(cache=True)
 def _point_legs(
-    mean: np.ndarray, cov: np.ndarray, alive: np.ndarray, prev_nu: np.ndarray,
-    nu_r: np.ndarray, start_pose: np.ndarray, duration: float, start_time: float,
-    dt_obs: float, full: float, termination: int, f_global: np.ndarray, A0: np.ndarray,
-    d: np.ndarray, W: np.ndarray, M: np.ndarray, Phi: np.ndarray, Qd: np.ndarray,
-    I_half: np.ndarray, G_half: np.ndarray, I_full: np.ndarray, G_full: np.ndarray,
-    hx: float, hy: float, edges: np.ndarray, starts: np.ndarray, out_mean: np.ndarray,
-    out_cov: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    mean: np.ndarray, cov: np.ndarray, memory: np.ndarray, memory_size: np.ndarray,
+    alive: np.ndarray, prev_nu: np.ndarray, nu_r: np.ndarray, start_pose: np.ndarray,
+    duration: float, start_time: float, dt_obs: float, full: float, termination: int,
+    f_global: np.ndarray, A0: np.ndarray, d: np.ndarray, W: np.ndarray, M: np.ndarray,
+    Phi: np.ndarray, Qd: np.ndarray, I_half: np.ndarray, G_half: np.ndarray,
+    I_full: np.ndarray, G_full: np.ndarray, hx: float, hy: float, edges: np.ndarray,
+    starts: np.ndarray, out_mean: np.ndarray, out_cov: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``gate_kernel.gated_leg`` for every live point (status -1 for the others): status,
-    log P(no hit) on this leg, end mean and covariance, samples into out_mean/out_cov."""
+    log P(no hit) on this leg, end mean and covariance, the last gate's memory (padded to
+    one size, each point's own size beside it), samples into out_mean/out_cov. A point's
+    memory (n, n + 2) is ``memory[j, :n, :n + 2]``."""
     N = mean.shape[0]
     status = np.full(N, -1, dtype=np.int64)
     log_clear = np.zeros(N)
     end_mean, end_cov = mean.copy(), cov.copy()
+    kept = []
     for j in range(N):
-        if not alive[j]:
-            continue
-        st, lc, me, co = gated_leg(
-            mean[j], cov[j], prev_nu, nu_r, start_pose, duration, start_time, dt_obs, full,
-            termination, f_global[j], A0[j], d[j], W, M[j], Phi[j], Qd[j], I_half[j],
-            G_half[j], I_full[j], G_full[j], hx, hy, edges, starts, -math.inf, out_mean[j],
-            out_cov[j])
-        status[j] = st
-        log_clear[j] = lc
-        end_mean[j] = me
-        end_cov[j] = co
-    return status, log_clear, end_mean, end_cov
+        n = memory_size[j]
+        mem = np.ascontiguousarray(memory[j, :n, :n + 2])
+        if alive[j]:
+            st, lc, me, co, mem = gated_leg(
+                mean[j], cov[j], prev_nu, nu_r, start_pose, duration, start_time, dt_obs,
+                full, termination, f_global[j], A0[j], d[j], W, M[j], Phi[j], Qd[j],
+                I_half[j], G_half[j], I_full[j], G_full[j], hx, hy, edges, starts, -math.inf,
+                out_mean[j], out_cov[j], mem, True)
+            status[j] = st
+            log_clear[j] = lc
+            end_mean[j] = me
+            end_cov[j] = co
+        kept.append(mem)
+    size = np.empty(N, dtype=np.int64)
+    for j in range(N):
+        size[j] = kept[j].shape[0]
+    L = size.max()
+    out_memory = np.zeros((N, L, L + 2))
+    for j in range(N):
+        n = size[j]
+        out_memory[j, :n, :n + 2] = kept[j]
+    return status, log_clear, end_mean, end_cov, out_memory, size
 
 
 @dataclass(frozen=True, eq=False)
@@ -325,8 +338,10 @@ class RiskState:
     """The risk after some maneuvers: per point the error's mean (N, 6) and covariance
     (N, 6, 6) after its gates, log P(no hit) (N,) (-inf once lost), the lost and unstable
     masks; the nominal (ungated) error statistics; the convergence state and the predicted
-    covariance P the next maneuver's points are mapped by. ``cache`` keeps the points'
-    dynamics per controller at this P, shared by every child of one search node."""
+    covariance P the next maneuver's points are mapped by; each point's last gate memory
+    (``gate_kernel.gated_leg``), padded (N, L, L + 2) with its size (N,). ``cache`` keeps
+    the points' dynamics per controller at this P, shared by every child of one search
+    node."""
 
     mean: np.ndarray
     cov: np.ndarray
@@ -338,6 +353,8 @@ class RiskState:
     convergence: ConvergenceState | None
     P: np.ndarray
     total_log_clear: float
+    memory: np.ndarray
+    memory_size: np.ndarray
     cache: dict = field(default_factory=dict, repr=False)
 
     def dynamics(self, model: RiskModel, ctrl: Controller) -> PointDynamics:
@@ -369,7 +386,8 @@ def initial_state(model: RiskModel) -> RiskState:
     return RiskState(np.zeros((N, 6)), np.zeros((N, 6, 6)), np.zeros(N), np.zeros(N, bool),
                      np.zeros(N, bool), np.zeros(6), np.zeros((6, 6)),
                      None if model.learning is None else start(model.learning),
-                     model.uncertainty.covariance, 0.0)
+                     model.uncertainty.covariance, 0.0, np.tile(NO_MEMORY, (N, 1, 1)),
+                     np.full(N, NO_MEMORY.shape[0], dtype=np.int64))
 
 
 @dataclass(frozen=True, eq=False)
@@ -400,11 +418,11 @@ def advance(model: RiskModel, state: RiskState, m: Maneuver, ctrl: Controller,
     f_nominal = np.ascontiguousarray(model.vessel.beta[8:10])
     nom_mean, nom_cov = np.empty((S, 6)), np.empty((S, 6, 6))
     with np.errstate(all="ignore"):
-        st, _, n_mean, n_cov = gated_leg(
+        st, _, n_mean, n_cov, _ = gated_leg(
             state.nominal_mean, np.ascontiguousarray(state.nominal_cov), prev_nu, m.nu_r,
             m.start, m.duration, start_time, dt_obs, h, term, f_nominal, dyn.A0, dyn.d, dyn.W,
             *_step_propagators(dyn, h), 0.5 * footprint.length, 0.5 * footprint.width,
-            _NO_EDGES, _NO_STARTS, -math.inf, nom_mean, nom_cov)
+            _NO_EDGES, _NO_STARTS, -math.inf, nom_mean, nom_cov, NO_MEMORY, True)
     if st != OK or not abs(n_mean[HEADING]) < model.max_mean_heading:
         raise ValueError(f"the nominal prediction of maneuver '{m.letter}' leaves the "
                          "model's domain")
@@ -413,11 +431,11 @@ def advance(model: RiskModel, state: RiskState, m: Maneuver, ctrl: Controller,
     out_mean, out_cov = np.zeros((N, S, 6)), np.zeros((N, S, 6, 6))
     edges = obstacles.edges
     with np.errstate(all="ignore"):
-        status, lc, mean, cov = _point_legs(
-            state.mean, state.cov, alive, prev_nu, m.nu_r, m.start, m.duration, start_time,
-            dt_obs, h, term, pts.f_global, pts.A0, pts.d, dyn.W, *pts.propagators,
-            0.5 * footprint.length, 0.5 * footprint.width, edges.edges, edges.starts,
-            out_mean, out_cov)
+        status, lc, mean, cov, memory, memory_size = _point_legs(
+            state.mean, state.cov, state.memory, state.memory_size, alive, prev_nu, m.nu_r,
+            m.start, m.duration, start_time, dt_obs, h, term, pts.f_global, pts.A0, pts.d,
+            dyn.W, *pts.propagators, 0.5 * footprint.length, 0.5 * footprint.width,
+            edges.edges, edges.starts, out_mean, out_cov)
     ok = ((status == OK) & np.all(np.isfinite(mean), axis=1)
           & (np.abs(mean[:, HEADING]) < model.max_mean_heading))
     lost = ~ok
@@ -431,7 +449,8 @@ def advance(model: RiskModel, state: RiskState, m: Maneuver, ctrl: Controller,
         leg = advance_leg(convergence, model.learning, m, ctrl, dyn, taus, nom_mean, nom_cov)
         convergence = leg.end
         P = parameter_covariance(convergence, model.learning).cov
-    new = RiskState(mean, cov, log_clear, lost, unstable, n_mean, n_cov, convergence, P, total)
+    new = RiskState(mean, cov, log_clear, lost, unstable, n_mean, n_cov, convergence, P, total,
+                    memory, memory_size)
     return new, LegSamples(taus, out_mean, out_cov, nom_mean, nom_cov)
 
 @dataclass(frozen=True, eq=False)

@@ -2,7 +2,8 @@
 
 A node is a plan: its maneuvers, the reference pose at its end, and the predicted error
 distribution there (mean, covariance) with the log-probability of having cleared every
-obstacle gate so far. Children add one trim held for the trim duration, or, for every
+obstacle gate so far and the last gate's memory, on which the next leg's first gate is
+conditioned. Children add one trim held for the trim duration, or, for every
 waypoint, the alignment trim and the straight leg to it (3.4.2). A child whose nominal hull
 touches an obstacle is discarded; otherwise only its new legs are predicted (Algorithm 5
 with the gates of Algorithm 7, ``algorithms.collision.leg_with_gates``), and its cost is the
@@ -49,6 +50,7 @@ from algorithms.error_stats import (
     predict,
     reference_pose,
 )
+from algorithms.gate_kernel import NO_MEMORY
 from algorithms.heuristic import Heuristic, corner_waypoints
 from algorithms.hull_geometry import hull_touches
 from algorithms.maneuvers import (
@@ -250,6 +252,9 @@ class _Node:
     T: float
     T_cost: float
     log_clear: float
+    memory: np.ndarray = field(default_factory=lambda: NO_MEMORY)
+    """The last gate so far, on which the next leg's first gate is conditioned
+    (``collision.leg_with_gates``)."""
     risk: RiskState | None = None
     """With model uncertainty: the per-point state (``model_uncertainty.advance``); then
     mean and cov are the nominal, ungated error and log_clear that of the weighted sum."""
@@ -415,7 +420,7 @@ class _Search:
             return self.uncertain_child(parent_id, parent, ms, end, g_max)
         p = self.problem
         mean, cov, nu, T = parent.mean, parent.cov, parent.nu, parent.T
-        T_cost, log_clear = parent.T_cost, parent.log_clear
+        T_cost, log_clear, memory = parent.T_cost, parent.log_clear, parent.memory
         T_end = T_cost + sum((p.cw if m.letter == "w" else 1.0) * m.duration for m in ms)
         # below this log P(no hit) the cost is above g_max (with a margin for rounding)
         floor = math.log(T_end / g_max) - 1e-9 if 0.0 < g_max < math.inf else -math.inf
@@ -427,12 +432,12 @@ class _Search:
                             m, self.dyn[m.letter], nu, mean, cov, start_time=T,
                             dt_obs=self.dt_obs, obstacles=self.obstacles,
                             footprint=p.footprint, f_global=self.f_global, max_step=p.max_step,
-                            stop_below=floor - log_clear)
+                            stop_below=floor - log_clear, memory=memory)
                 except (ValueError, np.linalg.LinAlgError):
                     return None
                 if out is None:
                     return None
-                leg, lc = out
+                leg, lc, memory = out
                 mean, cov, log_clear = leg.end_mean, leg.end_cov, log_clear + lc
                 if not (np.all(np.isfinite(cov)) and np.all(np.isfinite(mean))
                         and abs(mean[HEADING]) < MAX_MEAN_HEADING):
@@ -440,7 +445,7 @@ class _Search:
             nu, T = m.nu_r, T + m.duration
             T_cost += (p.cw if m.letter == "w" else 1.0) * m.duration
         end = _end(ms[-1]) if end is None else end
-        return _Node(parent_id, ms, end, nu, mean, cov, T, T_cost, log_clear)
+        return _Node(parent_id, ms, end, nu, mean, cov, T, T_cost, log_clear, memory)
 
     def uncertain_child(self, parent_id: int, parent: _Node, ms: tuple[Maneuver, ...],
                         end: np.ndarray | None = None, g_max: float = math.inf
@@ -466,7 +471,7 @@ class _Search:
             T_cost += (p.cw if m.letter == "w" else 1.0) * m.duration
         end = _end(ms[-1]) if end is None else end
         return _Node(parent_id, ms, end, nu, risk.nominal_mean, risk.nominal_cov, T, T_cost,
-                     risk.total_log_clear, risk)
+                     risk.total_log_clear, risk=risk)
 
 
 @njit(cache=True)
@@ -558,7 +563,7 @@ def plan(problem: PlanningProblem, *, time_only: bool = False,
                           "and the goal for a hull of this width")
     start_nu = search.trims[problem.start_letter].nu
     nodes = [_Node(-1, (), np.asarray(problem.start, float), start_nu, np.zeros(6),
-                   np.zeros((6, 6)), 0.0, 0.0, 0.0,
+                   np.zeros((6, 6)), 0.0, 0.0, 0.0, NO_MEMORY,
                    None if search.risk is None else initial_state(search.risk))]
     pending: list[tuple[int, str | Approach, float, np.ndarray, float, tuple]] = []
     cells: list[tuple] = [()]  # each node's search cell (the start's is never looked up)

@@ -174,7 +174,7 @@ def _evaluated(problem: PlanningProblem, p) -> tuple[float, float]:
     """(cost, Phit) of plan p as the integrated planner scores it, maneuver by maneuver."""
     s = _Search(problem, False)
     node = _Node(-1, (), problem.start, s.trims[problem.start_letter].nu, np.zeros(6),
-                 np.zeros((6, 6)), 0.0, 0.0, 0.0, initial_state(s.risk))
+                 np.zeros((6, 6)), 0.0, 0.0, 0.0, risk=initial_state(s.risk))
     for m in p.maneuvers:
         node = s.uncertain_child(0, node, (m,))
     return node.cost(False, s.goal_probability(node)), float(-math.expm1(node.log_clear))
