@@ -10,6 +10,8 @@ to every node it sees, h = min_n (C_n + c_n) (3.149), less the goal tolerance.
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -280,6 +282,8 @@ class Heuristic:
     goal_tolerance: float
     U: float
     cw: float = 1.0
+    passages: Passages | None = None
+    """The narrow passages whose risk ``bound`` estimates; None: time alone."""
 
     @cached_property
     def grown(self) -> shapely.Geometry:
@@ -338,15 +342,20 @@ class Heuristic:
         return out
 
     @cached_property
-    def cost_to_goal(self) -> np.ndarray:
-        """C_n: the least cost from every node to the goal (Dijkstra, Algorithm 8 step 5)."""
+    def _graph(self) -> tuple[np.ndarray, np.ndarray]:
+        """The visibility graph: whether node i sees node j (n, n), and the cost of the
+        edge i -> j (length / U, times cw into a waypoint or the goal)."""
         P = self.nodes
         vis = self.visible(P, P)
+        np.fill_diagonal(vis, False)
         length = np.linalg.norm(P[:, None] - P[None], axis=-1)
-        weight = np.where(vis, length / self.U * self._discounted[None, :], 0.0)
-        np.fill_diagonal(weight, 0.0)
+        return vis, np.where(vis, length / self.U * self._discounted[None, :], 0.0)
+
+    @cached_property
+    def cost_to_goal(self) -> np.ndarray:
+        """C_n: the least cost from every node to the goal (Dijkstra, Algorithm 8 step 5)."""
         # edges i -> j; Dijkstra from the goal on the transpose gives costs to the goal
-        return dijkstra(csr_matrix(weight.T), indices=len(P) - 1)
+        return dijkstra(csr_matrix(self._graph[1].T), indices=len(self.nodes) - 1)
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
         """h at plan ends (n, 2): min over visible nodes of c_n + C_n, less the tolerance.
@@ -381,3 +390,224 @@ class Heuristic:
     @cached_property
     def _reaching_shadows(self) -> np.ndarray:
         return self._pieces.shadows(self.nodes[self._reaching])
+
+    def bound(self, points: np.ndarray, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For plans that have spent T (cost time) when they reach the points (n, 2): an
+        estimate G of T_final / P(no hit after here), the least over visibility-graph
+        routes to the goal of (T + time to go) / prod (1 - q_k) over the passages k the
+        route crosses (``Passages``, each counted once); and h of ``__call__``. G is at
+        least T + h, and T + h without passages; (T + h) / (1 - Phit so far) is a lower
+        bound of the final cost, G / (1 - Phit so far) only as good as the q_k are."""
+        points = np.ascontiguousarray(np.atleast_2d(points), dtype=float)
+        T = np.ascontiguousarray(np.broadcast_to(np.asarray(T, float), len(points)))
+        if self.passages is None or not len(self.passages.log_clear):
+            h = self(points)
+            return T + h, h
+        reach = self._reaching
+        P = self.nodes[reach]
+        lab_T, lab_mask, lab_count = self._labels
+        known = np.full((len(points), len(P)), -1, dtype=np.int8)
+        total, h = np.empty(len(points)), np.empty(len(points))
+        todo = np.arange(len(points))
+        while todo.size:  # the points whose last run asked shapely about a segment
+            G, hh, ask = (np.empty(todo.size), np.empty(todo.size),
+                          np.empty(todo.size, dtype=np.int64))
+            sub = np.ascontiguousarray(known[todo])
+            _route_bound(points[todo], T[todo], P, self.cost_to_goal[reach], float(self.U),
+                         self._discounted[reach], self._reaching_shadows, self._pieces.convex,
+                         self._pieces.margin, sub, lab_T[reach], lab_mask[reach],
+                         lab_count[reach], self.passages.segments, self.passages.log_clear,
+                         self.goal_tolerance / self.U, G, hh, ask)
+            total[todo], h[todo] = G, hh
+            asked = ask >= 0
+            todo, ask = todo[asked], ask[asked]
+            lines = shapely.linestrings(np.stack([points[todo], P[ask]], axis=1))
+            known[todo, ask] = np.where(shapely.intersects(lines, self.expanded), TOUCHING,
+                                        CLEAR)
+        return total, h
+
+    @cached_property
+    def _labels(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per node, the routes to the goal none of which is both faster and through a
+        subset of another's passages: their cost (n, MAX_LABELS), passage bit masks and
+        count (``_route_labels``)."""
+        vis, weight = self._graph
+        P = self.nodes
+        segments = self.passages.segments
+        masks = np.zeros(vis.shape, dtype=np.int64)
+        i, j = np.nonzero(vis)
+        masks[i, j] = _crossings(P[i], P[j], segments)
+        return _route_labels(vis, weight, masks, len(P) - 1, MAX_LABELS)
+
+
+MAX_LABELS = 32
+"""Routes kept per visibility-graph node; a node with more keeps only its fastest time
+with no passage (still a lower bound, a looser one)."""
+
+
+@dataclass(frozen=True)
+class Passages:
+    """Narrow passages: the shortest segment (k, 4) = (ax, ay, bx, by) between two
+    obstacles, which any route between them crosses, and what crossing it costs in
+    survival, -log(1 - q_k) (``planner._Search.passages`` estimates q_k)."""
+
+    segments: np.ndarray
+    log_clear: np.ndarray
+
+    @staticmethod
+    def candidates(obstacles: ObstacleMap, width: float) -> list[tuple[int, int, np.ndarray]]:
+        """The pairs of obstacles (a, b) with a gap between them narrower than ``width``
+        and its shortest segment (ax, ay, bx, by), unless a third obstacle cuts it (then
+        the passages on either side of that one are pairs of their own)."""
+        polys, out = obstacles.polygons, []
+        for a, b in itertools.combinations(range(len(polys)), 2):
+            if not 0.0 < polys[a].distance(polys[b]) < width:
+                continue
+            line = shapely.shortest_line(polys[a], polys[b])
+            if not any(line.intersects(p) for k, p in enumerate(polys) if k not in (a, b)):
+                out.append((a, b, np.asarray(line.coords).ravel()))
+        return out
+
+
+def _crossings(p: np.ndarray, q: np.ndarray, segments: np.ndarray) -> np.ndarray:
+    """Bit masks (n,) of the passages each segment from p to q (n, 2) crosses."""
+    out = np.zeros(len(p), dtype=np.int64)
+    _crossing_masks(np.ascontiguousarray(p), np.ascontiguousarray(q), segments, out)
+    return out
+
+
+@njit(cache=True)
+def _crossing_masks(p: np.ndarray, q: np.ndarray, segments: np.ndarray, out: np.ndarray
+                    ) -> None:
+    for i in range(len(p)):
+        out[i] = _crossed(p[i, 0], p[i, 1], q[i, 0], q[i, 1], segments)
+
+
+@njit(cache=True)
+def _crossed(x0: float, y0: float, x1: float, y1: float, segments: np.ndarray) -> np.int64:
+    """The bit mask of the passages the segment (x0, y0)-(x1, y1) crosses: its ends on
+    either side of a passage's line (an end on the line counts as the left side, so a
+    route through a vertex on the line crosses once) and the passage's ends not both on
+    one side of its own."""
+    mask = np.int64(0)
+    for k in range(len(segments)):
+        ax, ay, bx, by = segments[k, 0], segments[k, 1], segments[k, 2], segments[k, 3]
+        s0 = (bx - ax) * (y0 - ay) - (by - ay) * (x0 - ax)
+        s1 = (bx - ax) * (y1 - ay) - (by - ay) * (x1 - ax)
+        if (s0 < 0.0) == (s1 < 0.0):
+            continue
+        t0 = (x1 - x0) * (ay - y0) - (y1 - y0) * (ax - x0)
+        t1 = (x1 - x0) * (by - y0) - (y1 - y0) * (bx - x0)
+        if (t0 > 0.0 and t1 > 0.0) or (t0 < 0.0 and t1 < 0.0):
+            continue
+        mask |= np.int64(1) << np.int64(k)
+    return mask
+
+
+@njit(cache=True)
+def _route_labels(vis: np.ndarray, weight: np.ndarray, masks: np.ndarray, goal: int,
+                  cap: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Multi-objective Dijkstra from the goal over the visibility graph: per node the
+    routes to the goal (cost, passages crossed) that no other beats in both: a route is
+    kept unless one kept at its node costs no more through a subset of its passages. A
+    node that would keep more than ``cap`` keeps only its
+    fastest with no passage."""
+    n = len(vis)
+    lab_T = np.full((n, cap), np.inf)
+    lab_mask = np.zeros((n, cap), dtype=np.int64)
+    count = np.zeros(n, dtype=np.int64)
+    full = np.zeros(n, dtype=np.bool_)
+    heap = [(0.0, goal, np.int64(0))]
+    while heap:
+        T, j, mask = heapq.heappop(heap)
+        if full[j]:
+            continue
+        kept = False
+        for k in range(count[j]):
+            if lab_T[j, k] <= T and lab_mask[j, k] & ~mask == 0:
+                kept = True
+                break
+        if kept:
+            continue
+        if count[j] == cap:  # its fastest route, as if through no passage
+            full[j] = True
+            lab_T[j, 0] = lab_T[j, :cap].min()
+            count[j] = 1
+            lab_mask[j, 0] = 0
+            for i in range(n):
+                if vis[i, j]:
+                    heapq.heappush(heap, (lab_T[j, 0] + weight[i, j], i, masks[i, j]))
+            continue
+        lab_T[j, count[j]], lab_mask[j, count[j]] = T, mask
+        count[j] += 1
+        for i in range(n):
+            if vis[i, j]:
+                heapq.heappush(heap, (T + weight[i, j], i, mask | masks[i, j]))
+    return lab_T, lab_mask, count
+
+
+@njit(cache=True)
+def _route_bound(points: np.ndarray, T0: np.ndarray, nodes: np.ndarray, cost: np.ndarray,
+                 U: float, discount: np.ndarray, lines: np.ndarray, convex: np.ndarray,
+                 margin: float, known: np.ndarray, lab_T: np.ndarray, lab_mask: np.ndarray,
+                 lab_count: np.ndarray, segments: np.ndarray, log_clear: np.ndarray,
+                 tolerance: float, total: np.ndarray, h: np.ndarray, ask: np.ndarray
+                 ) -> None:
+    """``Heuristic.bound`` into total and h (n,): h from the first clear node in
+    increasing time bound (``_first_seen``), then the nodes in increasing least estimate
+    (time bound times its least risky route's factor) until that reaches the best route
+    so far; ask as ``_first_seen``."""
+    n_nodes = len(nodes)
+    least = np.empty(n_nodes)  # each node's least passage cost over its routes
+    for j in range(n_nodes):
+        least[j] = math.inf
+        for k in range(lab_count[j]):
+            lc = 0.0
+            for b in range(len(log_clear)):
+                if lab_mask[j, k] >> b & 1:
+                    lc += log_clear[b]
+            least[j] = min(least[j], lc)
+    seen = np.empty(n_nodes, dtype=np.int64)
+    for i in range(points.shape[0]):
+        x, y = points[i, 0], points[i, 1]
+        bound = np.empty(n_nodes)
+        edge = np.empty(n_nodes)
+        estimate = np.empty(n_nodes)
+        for j in range(n_nodes):
+            dx, dy = x - nodes[j, 0], y - nodes[j, 1]
+            edge[j] = math.sqrt(dx * dx + dy * dy) / U * discount[j]
+            bound[j] = edge[j] + cost[j]
+            estimate[j] = (T0[i] + max(bound[j] - tolerance, 0.0)) * math.exp(least[j])
+            seen[j] = known[i, j]
+        best, ask[i], h[i], total[i] = math.inf, -1, math.inf, math.inf
+        for j in np.argsort(bound):
+            if seen[j] < 0:
+                seen[j] = _segment(x, y, lines[:, j], convex, margin)
+            if seen[j] == UNSURE:
+                ask[i] = j
+                break
+            if seen[j] == CLEAR:
+                h[i] = max(bound[j] - tolerance, 0.0)
+                break
+        if ask[i] >= 0:
+            continue
+        for j in np.argsort(estimate):
+            if estimate[j] >= best:
+                break
+            if seen[j] < 0:
+                seen[j] = _segment(x, y, lines[:, j], convex, margin)
+            if seen[j] == UNSURE:
+                ask[i] = j
+                break
+            if seen[j] == TOUCHING:
+                continue
+            crossed = _crossed(x, y, nodes[j, 0], nodes[j, 1], segments)
+            for k in range(lab_count[j]):
+                mask = lab_mask[j, k] | crossed
+                lc = 0.0
+                for b in range(len(log_clear)):
+                    if mask >> b & 1:
+                        lc += log_clear[b]
+                best = min(best, (T0[i] + max(edge[j] + lab_T[j, k] - tolerance, 0.0))
+                           * math.exp(lc))
+        total[i] = best

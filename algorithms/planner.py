@@ -17,6 +17,13 @@ the search too, since a longer plan may end surer; P_goal <= 1 keeps every f a l
 Children are evaluated lazily, when they reach the front of the queue (``plan``); the
 per-trim dynamics and their propagator caches are built once per planning call
 (``_Search``). The time-only mode uses g = T and skips the prediction.
+
+Not in Algorithm 8 (issue 19): the queue is ordered by an estimate that sees the risk of
+the narrow passages still ahead (``Heuristic.bound``, from ``_Search.passages``), while
+the lower bound above, (T + h) / (1 - Phit), is kept beside it; the search stops at the
+first plan popped, or once the cheapest plan found is within ``suboptimality`` of the
+estimate's least, and returns with it its ``bound``, its cost over the least lower bound
+still open: the share by which it may be off.
 """
 
 from __future__ import annotations
@@ -40,11 +47,12 @@ from algorithms.error_stats import (
     HEADING,
     ErrorPrediction,
     ManeuverDynamics,
+    covariance_propagator,
     maneuver_dynamics,
     predict,
     reference_pose,
 )
-from algorithms.heuristic import Heuristic, corner_waypoints
+from algorithms.heuristic import Heuristic, Passages, corner_waypoints
 from algorithms.hull_geometry import hull_touches
 from algorithms.maneuvers import (
     POSITION_FEEDBACK,
@@ -65,12 +73,23 @@ from algorithms.scenario import Scenario
 NO_PLAN_REASONS = frozenset({"start_in_obstacle", "goal_in_obstacle", "unreachable",
                              "budget_exhausted"})
 MAX_ITERATIONS = 2000
-"""Default search budget (expansions): islands_narrow_gap's robust plan needs about 900, since
-the heuristic (time alone) cannot see the gap's collision risk."""
+"""Default search budget (expansions); when it is spent the search returns the best plan
+so far with its bound, as a ``Termination`` does. Algorithm 8's search (time-only f)
+needs about 1,000 on islands_narrow_gap, as its heuristic cannot see the gap's risk."""
+SUBOPTIMALITY = 0.01
+"""The default share a plan's cost may exceed the least by (``PlanningProblem``)."""
 MAX_MEAN_HEADING = 0.5
 """Predicted mean heading error (rad) beyond which a branch is outside the model's domain."""
 CHECK_STEP_S = 0.25
 """Spacing of the hull poses tested against the obstacles along a nominal maneuver."""
+PASSAGE_WIDTH_M = 1.5
+"""Gaps between two obstacles narrower than this are passages whose risk the search
+estimates (``_Search.passages``); wider ones are as good as open water for this hull."""
+PASSAGE_LEG_M = (4.0, 3.0, 2.0)
+"""Lengths of the straight leg through a passage that estimates its risk, the longest that
+does not touch its obstacles."""
+MIN_PASSAGE_LOG = 1e-4
+"""Passages whose estimated -log P(no hit) is below this are left out."""
 CELL_HEADING = math.radians(15.0)
 SECTORS = round(2 * math.pi / CELL_HEADING)
 """Heading sectors of a search cell (``_Search.cells``)."""
@@ -113,12 +132,20 @@ class PlanningProblem:
     """Keep only the cheapest node per search cell (``_Search.cells``); False searches as
     Algorithm 8 is written, every node kept (the same plans on every scenario, 1.4-1.9x
     the iterations)."""
+    risk_bound: bool = True
+    """Let f see the narrow passages' risk (``Heuristic.bound``); False: f of time alone,
+    as Algorithm 8 (3.149)."""
+    suboptimality: float = SUBOPTIMALITY
+    """Return the cheapest plan found once its cost is within this share of the queue's
+    least f (``PlanResult.bound`` says by how much it may be off); 0: the least cost."""
 
     def __post_init__(self) -> None:
         if self.start_letter not in TRIM_GRID:
             raise PlanError(f"start speed '{self.start_letter}' is not a trim letter a-i")
         if not 0.0 < self.cw <= 1.0:
             raise PlanError(f"waypoint discount cw must be in (0, 1], got {self.cw}")
+        if not 0.0 <= self.suboptimality < 1.0:
+            raise PlanError(f"suboptimality must be in [0, 1), got {self.suboptimality}")
         if self.max_iterations < 1:
             raise PlanError(f"max_iterations must be at least 1, got {self.max_iterations}")
 
@@ -271,17 +298,60 @@ class _Search:
                     for letter, ctrl in self.controllers.items()}
         self.obstacles = ObstacleMap(tuple(p.obstacles))
         waypoints = corner_waypoints(self.obstacles, p.offset, p.footprint.width)
-        self.heuristic = Heuristic(self.obstacles, 0.5 * p.footprint.width, waypoints, p.goal,
-                                   p.goal_tolerance, p.U, p.cw)
         self.dt_obs = optimal_sample_time(self.dyn["b"].A0, self.dyn["b"].W)  # (3.142)
         self.f_global = np.array([p.vessel.param("fU"), p.vessel.param("fV")])
+        self.hull_corners = p.footprint.corners(np.zeros(3))[0]  # in the hull's own frame
+        passages = None if self.time_only or not p.risk_bound else self.passages()
+        self.heuristic = Heuristic(self.obstacles, 0.5 * p.footprint.width, waypoints, p.goal,
+                                   p.goal_tolerance, p.U, p.cw, passages)
         # the waypoint library W with the goal (Algorithm 8, step 4)
         self.targets = np.concatenate([self.heuristic.waypoints, [p.goal]])
         self.trim_letters = list(self.trims)
         self.trim_steps = np.array([displacement(trim.nu, p.trim_duration)
                                     for trim in self.trims.values()])
         self.trim_nus = {letter: tuple(trim.nu.tolist()) for letter, trim in self.trims.items()}
-        self.hull_corners = p.footprint.corners(np.zeros(3))[0]  # in the hull's own frame
+
+    def passages(self) -> Passages:
+        """The narrow passages with an estimate of the risk of crossing each: Algorithm 7
+        on the straight waypoint leg along the passage's centre line, square to its
+        shortest segment, gated against its two obstacles alone, from the error the leg
+        from the start would have at that distance (zero mean; the covariance of trim b
+        from zero, 3.62), the less risky of the two directions, the leg as long as
+        PASSAGE_LEG_M allows without touching them nominally. Not a bound: a plan may
+        cross more safely (obliquely, or with a spread that a gate before has cut)."""
+        p, b = self.problem, self.trims["b"]
+        dyn, speed = self.dyn["w"], float(b.nu[0])
+        segments, logs = [], []
+        for a, k, seg in Passages.candidates(self.obstacles, PASSAGE_WIDTH_M):
+            pair = ObstacleMap((self.obstacles.polygons[a], self.obstacles.polygons[k]))
+            mid, along = 0.5 * (seg[:2] + seg[2:]), seg[2:] - seg[:2]
+            normal = np.array([-along[1], along[0]]) / np.hypot(*along)
+            t = float(np.hypot(*(mid - p.start[:2]))) / speed
+            cov = covariance_propagator(dyn.A0, dyn.W, t)[1] if t > 0 else np.zeros((6, 6))
+            log_clear = -math.inf
+            for u in (normal, -normal):
+                for length in PASSAGE_LEG_M:
+                    start = np.array([*(mid - 0.5 * length * u), math.atan2(u[1], u[0])])
+                    m = Maneuver("w", b.nu, b.tau, length / speed, start,
+                                 waypoint=tuple(mid + 0.5 * length * u))
+                    path = np.empty((max(2, math.ceil(m.duration / CHECK_STEP_S) + 1), 2))
+                    e = pair.edges
+                    if _sweep(start, b.nu, m.duration, self.hull_corners, e.edges, e.starts,
+                              e.bbox, path):
+                        continue
+                    with np.errstate(all="ignore"):
+                        out = leg_with_gates(m, dyn, b.nu, np.zeros(6), cov, start_time=t,
+                                             dt_obs=self.dt_obs, obstacles=pair,
+                                             footprint=p.footprint, f_global=self.f_global,
+                                             max_step=p.max_step)
+                    if out is not None and math.isfinite(out[1]):
+                        log_clear = max(log_clear, out[1])
+                    break
+            if math.isfinite(log_clear) and log_clear < -MIN_PASSAGE_LOG:
+                segments.append(seg)
+                logs.append(-log_clear)
+        return Passages(np.array(segments[:62], dtype=float).reshape(-1, 4),
+                        np.array(logs[:62], dtype=float))
 
     def candidates(self, node: _Node) -> tuple[list[str | Approach], np.ndarray, np.ndarray]:
         """The children of a node before their maneuvers are built (``maneuvers``): each a
@@ -453,19 +523,20 @@ def _plan_of(nodes: list[_Node], i: int, problem: PlanningProblem, trims: dict) 
 
 def plan(problem: PlanningProblem, *, time_only: bool = False,
          termination: Termination | None = None) -> PlanResult:
-    """Algorithm 8: the least-cost plan from the start to within tolerance of the goal.
+    """Algorithm 8: a least-cost plan from the start to within tolerance of the goal.
 
-    The search is lazy: a child enters the queue with the lower bound of its f that the
-    parent's survival probability gives (Phit only grows along a plan), and is evaluated
-    (nominal hull check, Algorithm 7 on its new legs) only when it reaches the front;
-    then it re-enters with its true f. Every f in the queue is a lower bound of its
-    final cost, so the plan is still the least-cost one, and most children are never
-    evaluated.
+    The search is lazy: a child enters the queue with the f that the parent's survival
+    probability gives (Phit only grows along a plan), and is evaluated (nominal hull
+    check, Algorithm 7 on its new legs; ``_Search.evaluate``) only when it reaches the
+    front; then it re-enters with its true f. The queue pops the least estimate
+    (``_Queue``; with ``risk_bound`` off, or no narrow passage, the estimate is the lower
+    bound and the plan is the least-cost one up to ``suboptimality``); ``bound`` is the
+    plan's cost over the least lower bound left open, at least 1.
 
-    With ``termination``, once it holds the search returns the cheapest evaluated plan that
-    reaches the goal (or, if there is none yet, the first of the goal approaches from the
-    COMPLETION_TRIES expanded nodes nearest the goal that is collision-free), with
-    ``bound`` its cost over the queue's least f, a lower bound of the least cost.
+    With ``termination``, or once ``max_iterations`` are spent, the search returns the
+    cheapest evaluated plan that reaches the goal (or, if there is none yet, the first of
+    the goal approaches from the COMPLETION_TRIES expanded nodes nearest the goal that is
+    collision-free), with ``bound`` its cost over the queue's least lower bound.
 
     Raises NoPlanError (reason start_in_obstacle, goal_in_obstacle, unreachable or
     budget_exhausted) when there is none.
@@ -481,10 +552,11 @@ def plan(problem: PlanningProblem, *, time_only: bool = False,
     start_nu = search.trims[problem.start_letter].nu
     nodes = [_Node(-1, (), np.asarray(problem.start, float), start_nu, np.zeros(6),
                    np.zeros((6, 6)), 0.0, 0.0, 0.0)]
-    pending: list[tuple[int, str | Approach, float, np.ndarray, float, tuple]] = []
+    pending: list[tuple[int, str | Approach, float, float, np.ndarray, float, tuple]] = []
     cells: list[tuple] = [()]  # each node's search cell (the start's is never looked up)
-    queue: list[tuple[float, int, int, int]] = [(h0, 0, _NODE, 0)]
-    order = itertools.count(1)
+    G0, _ = search.heuristic.bound(problem.start[None, :2], 0.0)
+    queue = _Queue()
+    queue.push(float(G0[0]), h0, _NODE, 0)
     tree: list[np.ndarray] = []
     goal = np.asarray(problem.goal)
     best: dict[tuple, float] = {}
@@ -492,11 +564,16 @@ def plan(problem: PlanningProblem, *, time_only: bool = False,
     p_goals: dict[int, float] = {}
     incumbent = -1  # the cheapest evaluated node whose end is the plan (a _GOAL entry)
     while queue:
-        f_popped, _, kind, i = heapq.heappop(queue)
+        f_popped, lower, kind, i = queue.pop()
         if kind == _GOAL:
-            return _result(search, nodes, i, iterations, tree, t0, p_goals[i])
+            return _bounded(_result(search, nodes, i, iterations, tree, t0, p_goals[i]),
+                            queue.lower(lower))
+        if incumbent >= 0 and (nodes[incumbent].cost(time_only, p_goals[incumbent])
+                               <= (1.0 + problem.suboptimality) * f_popped):
+            return _bounded(_result(search, nodes, incumbent, iterations, tree, t0,
+                                    p_goals[incumbent]), queue.lower(lower))
         if kind == _PENDING:
-            parent_id, child, h, end, g_low, key = pending[i]
+            parent_id, child, G, h, end, g_low, key = pending[i]
             g_max = best.get(key, math.inf)
             if g_max <= g_low:
                 continue  # a cheaper node reached its cell while it waited
@@ -518,37 +595,68 @@ def plan(problem: PlanningProblem, *, time_only: bool = False,
                     node.pose, node.mean, node.cov, problem.goal, problem.success_radius)
                 terminal = node.cost(time_only, p_goals[k])
                 if math.isfinite(terminal):  # before its _NODE entry at equal f
-                    heapq.heappush(queue, (terminal, next(order), _GOAL, k))
+                    queue.push(terminal, terminal, _GOAL, k)
                     if incumbent < 0 or terminal < nodes[incumbent].cost(
                             time_only, p_goals[incumbent]):
                         incumbent = k
-            heapq.heappush(queue, (_f(node, h, time_only), next(order), _NODE, k))
+            queue.push(_f(node, G, time_only), _f(node, node.T_cost + h, time_only), _NODE, k)
             continue
         node = nodes[i]
         if i > 0 and best[cells[i]] < node.cost(time_only):
             continue  # dominated by a cheaper node that reached its cell after it
-        if spent is not None and spent(iterations):
-            lower = min(f_popped, queue[0][0]) if queue else f_popped
-            return _best_so_far(search, nodes, incumbent, p_goals, lower, iterations, tree, t0)
-        if iterations >= problem.max_iterations:
-            raise NoPlanError("budget_exhausted", f"no plan: search budget of "
-                              f"{problem.max_iterations} iterations exhausted")
+        if (spent is not None and spent(iterations)) or iterations >= problem.max_iterations:
+            return _best_so_far(search, nodes, incumbent, p_goals, queue.lower(lower),
+                                iterations, tree, t0)
         iterations += 1
         children, ends, added = search.candidates(node)
-        h = search.heuristic(ends[:, :2])
         p_clear = math.exp(node.log_clear)
         T_cost = node.T_cost + added
+        G, h = search.heuristic.bound(ends[:, :2], T_cost)
         g_low = T_cost if time_only else T_cost / p_clear
-        f_low = g_low + h if time_only else (T_cost + h) / p_clear
-        for child, end, key, hn, g, f in zip(children, ends, search.cells(ends, children),
-                                             h.tolist(), g_low.tolist(), f_low.tolist(),
-                                             strict=True):
-            if not math.isfinite(g + hn) or best.get(key, math.inf) <= g:
+        for child, end, key, Gn, hn, g, T in zip(
+                children, ends, search.cells(ends, children), G.tolist(), h.tolist(),
+                g_low.tolist(), T_cost.tolist(), strict=True):
+            if not math.isfinite(Gn) or best.get(key, math.inf) <= g:
                 continue
-            pending.append((i, child, hn, end, g, key))
-            heapq.heappush(queue, (f, next(order), _PENDING, len(pending) - 1))
+            pending.append((i, child, Gn, hn, end, g, key))
+            queue.push(Gn / p_clear, (T + hn) / p_clear, _PENDING, len(pending) - 1)
     raise NoPlanError("unreachable", "no plan: every branch of the search collides "
                       "before reaching the goal")
+
+
+class _Queue:
+    """The open list: entries popped in order of their estimate f (``Heuristic.bound``'s
+    G over the survival so far), with the least of their lower bounds (T + h) / (1 - Phit)
+    still open at hand (``lower``), a second heap of the same entries."""
+
+    def __init__(self) -> None:
+        self.by_estimate: list[tuple[float, int, int, int, float]] = []
+        self.by_bound: list[tuple[float, int]] = []
+        self.closed: set[int] = set()
+        self.order = itertools.count()
+
+    def __bool__(self) -> bool:
+        return bool(self.by_estimate)
+
+    def push(self, estimate: float, bound: float, kind: int, i: int) -> None:
+        n = next(self.order)
+        bound = min(bound, estimate)
+        heapq.heappush(self.by_estimate, (estimate, n, kind, i, bound))
+        heapq.heappush(self.by_bound, (bound, n))
+
+    def pop(self) -> tuple[float, float, int, int]:
+        """The entry of least estimate: its estimate, its lower bound, kind and index."""
+        estimate, n, kind, i, bound = heapq.heappop(self.by_estimate)
+        self.closed.add(n)
+        return estimate, bound, kind, i
+
+    def lower(self, popped: float) -> float:
+        """The least lower bound of the final cost among the open entries and the one just
+        popped (whose lower bound is ``popped``)."""
+        heap = self.by_bound
+        while heap and heap[0][1] in self.closed:
+            self.closed.discard(heapq.heappop(heap)[1])
+        return min(popped, heap[0][0]) if heap else popped
 
 
 _PENDING, _NODE, _GOAL = 0, 1, 2
@@ -582,16 +690,22 @@ def _best_so_far(search: _Search, nodes: list[_Node], incumbent: int,
         else:
             raise NoPlanError("budget_exhausted", "no plan: the planning budget ran out "
                               "before any plan reached the goal")
-    result = _result(search, nodes, incumbent, iterations, tree, t0, p_goals[incumbent])
+    return _bounded(_result(search, nodes, incumbent, iterations, tree, t0,
+                            p_goals[incumbent]), lower)
+
+
+def _bounded(result: PlanResult, lower: float) -> PlanResult:
+    """result with its bound: its cost over ``lower``, a lower bound of the least cost."""
     cost = result.cost
     return replace(result, bound=cost / min(lower, cost) if lower > 0 else math.inf)
 
 
-def _f(node: _Node, h: float, time_only: bool) -> float:
-    """f of a node: (T + h) / (1 - Phit) (3.148, 3.149). Phit can only grow and T only by
-    at least h on the way to the goal, so this is a lower bound of the final cost, and a
-    tighter one than g + h."""
-    return node.T_cost + h if time_only else node.cost(False) + h / math.exp(node.log_clear)
+def _f(node: _Node, F: float, time_only: bool) -> float:
+    """f of a node: F / (1 - Phit), F = ``Heuristic.bound`` at its end and T_cost, at
+    least (T + h) (3.148, 3.149). Phit can only grow and T only by at least h on the way
+    to the goal, so this is a lower bound of the final cost, and a tighter one than
+    g + h."""
+    return F if time_only else F / math.exp(node.log_clear)
 
 
 def _result(search: _Search, nodes: list[_Node], i: int, iterations: int,

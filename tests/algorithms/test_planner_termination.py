@@ -17,7 +17,7 @@ from algorithms.planner import NoPlanError, PlanningProblem, Termination, plan
 BLOCK = Polygon([(1.5, -0.6), (2.5, -0.6), (2.5, 0.6), (1.5, 0.6)])
 PROBLEM = PlanningProblem(vessel=load_vessel(), start=np.zeros(3), start_letter="e",
                           goal=(4.0, 0.0), goal_tolerance=0.4, obstacles=(BLOCK,), U=0.15,
-                          R=math.radians(9.0), trim_duration=5.0)
+                          R=math.radians(9.0), trim_duration=5.0, suboptimality=0.0)
 
 
 @pytest.fixture(scope="module")
