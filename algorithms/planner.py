@@ -688,8 +688,10 @@ def _best_so_far(search: _Search, nodes: list[_Node], incumbent: int,
                 p_goals[incumbent] = p_goal
                 break
         else:
-            raise NoPlanError("budget_exhausted", "no plan: the planning budget ran out "
-                              "before any plan reached the goal")
+            spent = (f"search budget of {p.max_iterations} iterations"
+                     if iterations >= p.max_iterations else "planning budget")
+            raise NoPlanError("budget_exhausted", f"no plan: the {spent} ran out before "
+                              "any plan reached the goal")
     return _bounded(_result(search, nodes, incumbent, iterations, tree, t0,
                             p_goals[incumbent]), lower)
 

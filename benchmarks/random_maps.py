@@ -7,7 +7,10 @@ exact Algorithm 8 search's (dominance pruning off, the time-only heuristic, no
 suboptimality allowed) where that finishes within ``--exact-budget`` seconds:
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/random_maps.py --maps 50 --seed S \
-        [--exact-budget 30] [--json OUT] [--against OLD.json]
+        [--exact-budget 30] [--today] [--json OUT] [--against OLD.json]
+
+``--today`` also plans each map with the search before issue 19 (Algorithm 8's f with
+dominance pruning, no suboptimality), in the same process: the speed-up at equal load.
 
 ``--json OUT`` saves the rows; ``--against OLD.json`` prints a saved run's times beside
 this one's (a baseline of another revision, measured earlier: say so when quoting the
@@ -29,6 +32,8 @@ from algorithms.plan_io import format_plan
 from algorithms.planner import NoPlanError, PlanningProblem, Termination, plan
 from sim.harbour_maps import current, harbour_maps
 
+TODAY = {"risk_bound": False, "suboptimality": 0.0}
+"""The search before issue 19 (Algorithm 8's f, dominance pruning), for ``--today``."""
 EXACT = {"dominance_pruning": False, "risk_bound": False, "suboptimality": 0.0,
          "max_iterations": 10**7}
 """Algorithm 8 as written: every node kept, the time-only heuristic, the least cost (the
@@ -46,8 +51,10 @@ def _run(problem: PlanningProblem, time_only: bool = False,
             "p_hit": r.p_hit, "bound": r.bound, "plan": format_plan(r.plan)}
 
 
-def measure(seed: int, count: int, exact_budget: float, exact_known: dict) -> list[dict]:
-    """One row per map: robust, time-only and (unless known or budget 0) exact runs."""
+def measure(seed: int, count: int, exact_budget: float, exact_known: dict,
+            today: bool = False) -> list[dict]:
+    """One row per map: robust, time-only and (unless known or budget 0) exact runs, and
+    with ``today`` the search before issue 19 in the same process."""
     fields = {f.name for f in dataclasses.fields(PlanningProblem)}
     exact = {k: v for k, v in EXACT.items() if k in fields}
     plan(PlanningProblem.from_scenario(harbour_maps(seed, 1)[0]), time_only=True)  # load
@@ -56,6 +63,8 @@ def measure(seed: int, count: int, exact_budget: float, exact_known: dict) -> li
         problem = PlanningProblem.from_scenario(sc)
         row = {"map": k, "obstacles": len(sc.obstacles), "current": current(sc) != (0.0, 0.0),
                "robust": _run(problem), "time_only": _run(problem, time_only=True)}
+        if today:
+            row["today"] = _run(dataclasses.replace(problem, **TODAY))
         if str(k) in exact_known:
             row["exact"] = exact_known[str(k)]
         elif exact_budget > 0:
@@ -109,6 +118,19 @@ def summary(rows: list[dict], title: str) -> None:
               f"{sum(abs(x) < 1e-9 for x in rel)} equal")
     unfinished = [row["map"] for row in rows if not row.get("exact", {}).get("finished")]
     print(f"  exact search unfinished on maps {unfinished or 'none'}")
+    if all("today" in row for row in rows):
+        runs = [row["today"] for row in rows]
+        print(f"  before #19  time (s)    {_quantiles([r['wall_s'] for r in runs])}")
+        print(f"  before #19  iterations {_quantiles([r['iterations'] for r in runs])}")
+        new_t, old_t = ([row[m]["wall_s"] for row in rows] for m in ("robust", "today"))
+        print(f"  robust speed-up over the search before #19 in this run: p95 "
+              f"{np.percentile(old_t, 95) / np.percentile(new_t, 95):.1f}x, max "
+              f"{max(old_t) / max(new_t):.1f}x, total {sum(old_t) / sum(new_t):.1f}x; its "
+              f"bound above 1.02 on {sum(r.get('bound', 1.0) > 1.02 for r in runs)} maps")
+        rel = [row["robust"]["cost"] / row["today"]["cost"] - 1 for row in rows
+               if "cost" in row["robust"] and "cost" in row["today"]]
+        print(f"  robust cost over the search before #19: max {100 * max(rel):+.2f}%, "
+              f"min {100 * min(rel):+.2f}%")
 
 
 def main() -> None:
@@ -117,6 +139,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=19)
     parser.add_argument("--exact-budget", type=float, default=30.0, metavar="S",
                         help="seconds the exact search may take per map (0: skip it)")
+    parser.add_argument("--today", action="store_true",
+                        help="also plan with the search before issue 19, in the same run")
     parser.add_argument("--json", metavar="OUT", help="save the rows to OUT")
     parser.add_argument("--against", metavar="OLD", help="a saved run to compare with")
     args = parser.parse_args()
@@ -130,7 +154,7 @@ def main() -> None:
     known = {str(row["map"]): row["exact"] for row in old["rows"]
              if "exact" in row} if old else {}
     t0 = time.perf_counter()
-    rows = measure(args.seed, args.maps, args.exact_budget, known)
+    rows = measure(args.seed, args.maps, args.exact_budget, known, args.today)
     print(f"seed {args.seed}, {args.maps} maps, {time.perf_counter() - t0:.0f} s in all")
     print("map obs c |    iter wall s     cost bound |    iter wall s     cost |    "
           "iter wall s     cost exact (robust cost vs exact)")

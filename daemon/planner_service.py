@@ -338,7 +338,8 @@ class PlannerService:
             outcome.cross_track_std, outcome.request_id, outcome.planner)
         self.bus["plan"].publish(message)
         bound = "" if outcome.bound == 1.0 else (
-            f", budget spent: cost at most {outcome.bound:.3f}x the least")
+            f", may be off by up to {100 * (outcome.bound - 1):.1f}%: cost at most "
+            f"{outcome.bound:.3f}x the least")
         self._event(Severity.INFO, f"plan {message.plan} ({plan.duration:.1f} s, Phit "
                     f"{format_probability(outcome.p_hit)}, P_goal "
                     f"{format_probability(outcome.p_goal)}, cost {outcome.cost:.1f}{bound}) by "

@@ -46,7 +46,7 @@ polygon = [[1.0, -0.5], [2.0, -0.5], [2.0, 0.5], [1.0, 0.5]]
     [
         (BASE.replace("start = [0.0", "start = [1.5"), [], "no plan: the hull at the start"),
         (BASE.replace("goal = [3.0", "goal = [1.5"), [], "no plan: the goal"),
-        (BASE, ["--max-iterations", "1"], "no plan: search budget of 1"),
+        (BASE, ["--max-iterations", "1"], "no plan: the search budget of 1 iterations"),
         (BASE, ["--max-iterations", "0"], "--max-iterations must be at least 1"),
         (BASE, ["--budget", "0"], "--budget must be a positive number of seconds"),
     ],

@@ -52,10 +52,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"{result.iterations} iterations in {result.wall_time_s:.2f} s "
           f"({1e3 * result.wall_time_s / max(result.iterations, 1):.1f} ms per iteration; "
           f"{loaded:.2f} s before it to load the compiled planner)")
-    if args.budget is not None:
-        print("the least-cost plan (bound 1.000)" if result.bound == 1.0 else
-              f"budget of {args.budget:g} s spent: cost at most {result.bound:.3f} times "
-              "the least")
+    spent = "" if args.budget is None or result.wall_time_s < args.budget else (
+        f"budget of {args.budget:g} s spent: ")
+    print("the least-cost plan (bound 1.000)" if result.bound == 1.0 else
+          f"{spent}may be off by up to {100 * (result.bound - 1):.1f}%: cost at most "
+          f"{result.bound:.3f} times the least")
     print(result.saturation.describe())
     if args.json:
         write_json(args.json, plan_to_json(
