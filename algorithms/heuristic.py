@@ -6,6 +6,8 @@ the expanded obstacles, the waypoints and the goal are the nodes of a visibility
 edges cost length / U, scaled by cw for edges that end at a waypoint or the goal (3.146).
 scipy's Dijkstra gives every node's cost to the goal once; online, the plan's end is joined
 to every node it sees, h = min_n (C_n + c_n) (3.149), less the goal tolerance.
+``Heuristic.bound`` adds, for the planner's queue order (not in the thesis), an estimate
+that charges the narrow passages a route to the goal crosses (``Passages``).
 """
 
 from __future__ import annotations

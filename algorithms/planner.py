@@ -743,15 +743,17 @@ def _result(search: _Search, nodes: list[_Node], i: int, iterations: int,
 
 
 def warm_up() -> float:
-    """Plan a small problem so that the compiled kernels (``algorithms.gate_kernel``,
-    ``algorithms.error_flow``, ``algorithms.hull_geometry``) are loaded from numba's cache,
+    """Plan a small problem with a narrow passage so that the compiled kernels
+    (``algorithms.gate_kernel``, ``algorithms.error_flow``, ``algorithms.hull_geometry``,
+    the heuristic's passage estimate) are loaded from numba's cache,
     or compiled into it (20 s or more without one), before a mission waits on them;
     returns the seconds it took."""
     from algorithms.model import load_vessel
 
     t0 = time.perf_counter()
-    block = Polygon([(1.0, -0.8), (1.6, -0.8), (1.6, -0.3), (1.0, -0.3)])
+    blocks = (Polygon([(1.0, -0.8), (1.6, -0.8), (1.6, -0.3), (1.0, -0.3)]),
+              Polygon([(1.0, 0.3), (1.6, 0.3), (1.6, 0.8), (1.0, 0.8)]))  # a passage
     plan(PlanningProblem(vessel=load_vessel("icebreaker"), start=np.zeros(3),
                          start_letter="e", goal=(3.0, 0.0), goal_tolerance=0.5,
-                         obstacles=(block,), U=0.15, R=math.radians(9.0), trim_duration=5.0))
+                         obstacles=blocks, U=0.15, R=math.radians(9.0), trim_duration=5.0))
     return time.perf_counter() - t0
