@@ -10,17 +10,27 @@ The gain of each maneuver is an LQR designed with scipy's CARE on the reference-
 linearisation [[a, 0], [I, S_nu(nu_r)^T]] of (3.52) (see INDEX.md: designing on the
 "psi = 0" system without the kinematic coupling leaves cross-track error nearly
 uncontrolled). Maneuvers without position feedback use the velocity subsystem only.
+Not in the thesis (no actuator limits there): each maneuver's input weight is the
+vessel's r scaled by the smallest factor that keeps its stationary command within the
+thrust limit but for the vessel's ``exceedance`` fraction of the time
+(``scaled_gain``).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_continuous_are
+from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov
+from scipy.optimize import brentq
 
 from algorithms.model import VesselModel
+from algorithms.saturation import probability_outside
+
+INPUT_SCALE_MAX = 1e4
+"""Largest factor ``scaled_gain`` puts on the vessel's input weight r."""
 
 
 class ControlError(ValueError):
@@ -35,6 +45,8 @@ class Controller:
     nu_r: np.ndarray
     tau_ff: np.ndarray
     position_feedback: bool
+    input_scale: float = 1.0
+    """The factor on the vessel's input weight r (``scaled_gain``)."""
 
 
 def b_inv(model: VesselModel) -> np.ndarray:
@@ -68,20 +80,82 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.n
     return np.linalg.solve(R, B.T @ P)
 
 
+def underactuation_residual(model: VesselModel, nu_r: np.ndarray) -> np.ndarray:
+    """d of (3.72), (a - b b_inv a) nu_r: what the feedforward leaves of the trim's
+    acceleration (sway, which the thruster cannot hold without yawing)."""
+    return (model.a - model.b @ b_inv(model) @ model.a) @ np.asarray(nu_r, dtype=float)
+
+
 def design_controller(
     model: VesselModel, nu_r: np.ndarray, position_feedback: bool
 ) -> Controller:
-    """The LQR controller of one maneuver (3.41), with Q and R from the vessel's A.5-A.7."""
+    """The LQR controller of one maneuver (3.41), with Q and R from the vessel's A.5-A.7,
+    R scaled by ``scaled_gain``."""
     nu_r = np.asarray(nu_r, dtype=float)
+    K, scale = scaled_gain(model, nu_r, position_feedback)
+    return Controller(K, nu_r, -b_inv(model) @ model.a @ nu_r, position_feedback, scale)
+
+
+def _lqr(model: VesselModel, nu_r: np.ndarray, position_feedback: bool, scale: float
+         ) -> np.ndarray:
+    """K (2, 6) of (3.41) with the input weight scale r."""
     A, B = reference_local_system(model, nu_r)
-    R = np.diag(model.control.r)
+    R = np.diag(model.control.r) * scale
     K = np.zeros((2, 6))
     if position_feedback:
         K[:] = lqr_gain(A, B, np.diag(model.control.q_position), R)
     else:
         K[:, :3] = lqr_gain(A[:3, :3], B[:3], np.diag(model.control.q_velocity), R)
-    tau_ff = -b_inv(model) @ model.a @ nu_r
-    return Controller(K, nu_r, tau_ff, position_feedback)
+    return K
+
+
+def stationary_exceedance(model: VesselModel, nu_r: np.ndarray, K: np.ndarray,
+                          position_feedback: bool) -> float:
+    """P(|tau| > thrust_max) for the stationary command of a maneuver held long under the
+    model's process noise: the error's stationary mean (from d, 3.72) and covariance
+    (3.67) of the regulated subsystem, through tau = tau_ff - K e0. 1 if that subsystem's
+    closed loop is unstable."""
+    n = 6 if position_feedback else 3
+    A, B = reference_local_system(model, nu_r)
+    A0 = (A - B @ K)[:n, :n]
+    if not np.max(np.linalg.eigvals(A0).real) < 0.0:
+        return 1.0
+    W = np.zeros((n, n))
+    W[:3, :3] = model.W_nu
+    d = np.zeros(n)
+    d[:3] = underactuation_residual(model, nu_r)
+    Sigma = solve_continuous_lyapunov(A0, -W)
+    mean = -np.linalg.solve(A0, d)
+    tau = -b_inv(model) @ model.a @ nu_r - K[:, :n] @ mean
+    return probability_outside(tau, K[:, :n] @ Sigma @ K[:, :n].T, model.limits.thrust_max)
+
+
+def scaled_gain(model: VesselModel, nu_r: np.ndarray, position_feedback: bool
+                ) -> tuple[np.ndarray, float]:
+    """The gain K of one maneuver and the factor s >= 1 on the vessel's input weight r it
+    is designed with: 1 when the stationary command (``stationary_exceedance``) is above
+    the thrust limit at most the vessel's ``exceedance`` fraction of the time, else the s
+    at which it is exactly that (bisected in log s, to 1%): a lighter touch on a noisier
+    vessel, where the thesis's gains would ask for force the thruster does not have.
+    INPUT_SCALE_MAX where even that exceeds the target; 1 for a trim whose feedforward
+    alone is beyond the limit (no gain helps) and for an ideal actuator. The transients
+    after a switch are not in it: the prediction carries their saturation
+    (``error_stats._saturated_step``)."""
+    target, limit = model.control.exceedance, model.limits.thrust_max
+    K = _lqr(model, nu_r, position_feedback, 1.0)
+    tau_ff = -b_inv(model) @ model.a @ np.asarray(nu_r, dtype=float)
+    if target >= 1.0 or not np.isfinite(limit) or math.hypot(*tau_ff) >= limit or (
+            stationary_exceedance(model, nu_r, K, position_feedback) <= target):
+        return K, 1.0
+
+    def excess(log_scale: float) -> float:
+        K = _lqr(model, nu_r, position_feedback, math.exp(log_scale))
+        return stationary_exceedance(model, nu_r, K, position_feedback) - target
+
+    top = math.log(INPUT_SCALE_MAX)
+    scale = INPUT_SCALE_MAX if excess(top) > 0.0 else math.exp(
+        brentq(excess, 0.0, top, xtol=0.01))
+    return _lqr(model, nu_r, position_feedback, scale), scale
 
 
 def closed_loop_matrix(model: VesselModel, ctrl: Controller) -> np.ndarray:

@@ -29,15 +29,16 @@ from scipy.linalg import expm, solve_continuous_lyapunov
 from algorithms.control import (
     ControlError,
     Controller,
-    b_inv,
     closed_loop_margin,
     closed_loop_matrix,
     design_controller,
+    underactuation_residual,
 )
-from algorithms.error_flow import jacobian, remainder, switch
+from algorithms.error_flow import flow_cov, flow_mean, jacobian, remainder, switch
 from algorithms.error_flow import reference_pose as flow_reference_pose
 from algorithms.maneuvers import ALONG_TRACK_END, HEADING_END, Maneuver, Plan
 from algorithms.model import VesselModel
+from algorithms.saturation import SaturatedCommand, saturated_command
 
 ALONG, CROSS, HEADING = 3, 4, 5
 """Indices of the reference-local position errors in e0."""
@@ -89,6 +90,12 @@ class ManeuverDynamics:
     S1T: np.ndarray
     W: np.ndarray
     cache: dict = field(default_factory=dict, compare=False, repr=False)
+    B: np.ndarray | None = None
+    """[[b], [0]] (6, 2), K (2, 6) and tau_ff of the controller, and the thrust limit, for
+    ``_saturated_step``; None (and an infinite limit) leave the actuator ideal."""
+    K: np.ndarray | None = None
+    tau_ff: np.ndarray | None = None
+    thrust_max: float = np.inf
 
     def cached_step(self, h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``step(h)``, computed once per step length (to 1e-12 s)."""
@@ -135,15 +142,17 @@ class ManeuverDynamics:
 def maneuver_dynamics(model: VesselModel, ctrl: Controller, W_nu: np.ndarray) -> ManeuverDynamics:
     """A0 (3.52), d (3.72), S1 and the noise of (3.61) for one maneuver's controller."""
     A0 = closed_loop_matrix(model, ctrl)
-    a, b = model.a, model.b
+    b = model.b
     d = np.zeros(6)
-    d[:3] = (a - b @ b_inv(model) @ a) @ ctrl.nu_r
+    d[:3] = underactuation_residual(model, ctrl.nu_r)
     S1T = np.zeros((6, 6))
     r = ctrl.nu_r[2]
     S1T[:2, :2] = np.array([[0.0, r], [-r, 0.0]])
     W = np.zeros((6, 6))
     W[:3, :3] = W_nu
-    return ManeuverDynamics(A0, d, S1T, W)
+    B = np.vstack([b, np.zeros((3, 2))])
+    return ManeuverDynamics(A0, d, S1T, W, B=B, K=ctrl.K, tau_ff=ctrl.tau_ff,
+                            thrust_max=float(model.limits.thrust_max))
 
 
 def plan_controllers(model: VesselModel, plan: Plan) -> tuple[Controller, ...]:
@@ -411,6 +420,13 @@ def _step(
     linearize: str,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mean and covariance after one step of length h from tau within maneuver m."""
+    sat = _saturation(dyn, mean, cov) if linearize != "reference" else None
+    if sat is not None:
+        pieces = 1 if sat.pace > MILD_PACE else max(1, math.ceil(h / SATURATED_STEP - 1e-9))
+        for i in range(pieces):
+            mean, cov = _saturated_step(dyn, m, mean, cov, tau + i * h / pieces, h / pieces,
+                                        f_global, linearize, sat if i == 0 else None)
+        return mean, cov
     large = abs(mean[HEADING]) > RELINEARIZE_HEADING or max(abs(mean[0]), abs(mean[1])) > (
         RELINEARIZE_SPEED
     )
@@ -435,6 +451,87 @@ def _step(
                                        0.5 * (start_cov + cov), f_mid)
         mean = mean + dyn.cached_integrator(h)[1] @ forcing
     return mean, cov
+
+
+SATURATED_STEP = 0.1
+"""Longest step (s of maneuver time) while the executor's clock slows (``_saturated_step``)."""
+MILD_PACE = 0.99
+"""Above this mean pace the saturation is held over a whole step."""
+SATURATION_REACH_SD = 4.0
+"""The command is taken as within the thrust limit while its mean is this many sd inside."""
+NEGLIGIBLE_GAIN = 0.005
+"""Saturation with an effective gain this close to I (and pace to 1) is left out."""
+
+
+def _saturation(dyn: ManeuverDynamics, mean: np.ndarray, cov: np.ndarray
+                ) -> SaturatedCommand | None:
+    """The statistically linearised thruster at (mean, cov), or None while the command
+    stays within the thrust limit (its mean's magnitude plus SATURATION_REACH_SD sd, an
+    upper bound from the trace) or saturates too rarely to matter (NEGLIGIBLE_GAIN)."""
+    if not np.isfinite(dyn.thrust_max):
+        return None
+    tau = dyn.tau_ff - dyn.K @ mean
+    C = dyn.K @ cov @ dyn.K.T
+    if math.hypot(*tau) + SATURATION_REACH_SD * math.sqrt(max(C[0, 0] + C[1, 1], 0.0)) <= (
+            dyn.thrust_max):
+        return None
+    sat = saturated_command(tau, C, dyn.thrust_max)
+    if 1.0 - sat.pace < 1e-3 and np.max(np.abs(np.eye(2) - sat.gain)) < NEGLIGIBLE_GAIN:
+        return None
+    return sat
+
+
+def _saturated_step(
+    dyn: ManeuverDynamics,
+    m: Maneuver,
+    mean: np.ndarray,
+    cov: np.ndarray,
+    tau: float,
+    h: float,
+    f_global: np.ndarray,
+    linearize: str,
+    sat: SaturatedCommand | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One step of h (maneuver time) on the real actuator, by statistical linearisation of
+    the thrust limit (``saturation.saturated_command``; not in the thesis).
+
+    The applied force is E[sat(tau)] + N (tau - E[tau]) for the Gaussian command tau, so
+    the mean error moves by the mean applied force, B (E[sat] - E[tau]) added to (3.73),
+    and the spread through A0 + B (I - N) K. The executor's clock runs at the mean pace
+    E[min(1, L/|tau|)]: the step lasts h / pace, the reference moves at pace nu_r (the
+    position errors grow by (1 - pace) nu_r and the frame turns at pace r_r). The
+    linearisation is held over the step from its start; the mean follows it with the
+    exact remainder by ``error_flow.flow_mean``, the covariance by ``flow_cov`` at the
+    mean's Jacobian (``"mean"``). The mean force turns with the step's real time (the
+    reference's heading moves only pace of that: a second-order error for a current).
+    """
+    tau_bar = dyn.tau_ff - dyn.K @ mean
+    if sat is None:
+        sat = saturated_command(tau_bar, dyn.K @ cov @ dyn.K.T, dyn.thrust_max)
+    pace = max(sat.pace, 1e-3)
+    lost = dyn.B @ (np.eye(2) - sat.gain) @ dyn.K
+    A = dyn.A0 + lost
+    A[ALONG, CROSS] *= pace
+    A[CROSS, ALONG] *= pace
+    f_ref = _force_in_reference(f_global, m.start[2] + m.nu_r[2] * tau)
+    forcing = dyn.d + dyn.B @ (sat.mean - tau_bar) - lost @ mean
+    forcing[3:] += (1.0 - pace) * m.nu_r
+    if linearize == "mean":
+        forcing += _gaussian_correction(m.nu_r, mean, cov, f_ref)
+        A_cov = jacobian(A, m.nu_r, mean, *f_ref)
+    else:
+        A_cov = A
+    # the pace's own spread, dp/de = -p' K: a run whose command is larger waits longer
+    # for its reference, and lives more real time per unit of maneuver time
+    pace_row = -sat.pace_gain @ dyn.K
+    rate = A @ mean + forcing + remainder(m.nu_r, mean, *f_ref)
+    rate[:2] += f_ref
+    A_cov = A_cov - np.outer(rate, pace_row) / pace
+    A_cov[3:] -= np.outer(m.nu_r, pace_row)
+    h_real = h / pace
+    mean = flow_mean(np.ascontiguousarray(mean), tau, h_real, m.nu_r, float(m.start[2]), A,
+                     forcing, f_global, True)
+    return mean, flow_cov(np.ascontiguousarray(cov), A_cov, dyn.W, h_real, True)
 
 
 def predict(

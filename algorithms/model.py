@@ -83,11 +83,14 @@ class ActuatorLimits:
 
 @dataclass(frozen=True)
 class ControlWeights:
-    """LQR weights of A.5-A.7: state costs with and without position feedback, input cost."""
+    """LQR weights of A.5-A.7: state costs with and without position feedback, input cost;
+    and the exceedance target by which each maneuver scales its input cost
+    (``control.scaled_gain``)."""
 
     q_position: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0, 2.0, 1.0)
     q_velocity: tuple[float, ...] = (2.0, 2.0, 2.0)
     r: tuple[float, ...] = (0.05, 0.05)
+    exceedance: float = 0.05
 
     def __post_init__(self) -> None:
         for name, size in (("q_position", 6), ("q_velocity", 3), ("r", 2)):
@@ -97,6 +100,9 @@ class ControlWeights:
             object.__setattr__(self, name, value)
         if min(self.r) <= 0:
             raise ModelError("[control] r must be positive")
+        object.__setattr__(self, "exceedance", float(self.exceedance))
+        if not 0.0 < self.exceedance <= 1.0:
+            raise ModelError(f"[control] exceedance must be in (0, 1], got {self.exceedance:g}")
 
 
 @dataclass(frozen=True)

@@ -60,8 +60,9 @@ def control_weights(values: dict[str, float]) -> ControlWeights:
 
 
 def tuned_vessel(vessel: VesselModel, params: ParameterStore) -> VesselModel:
-    """``vessel`` with the LQR weights in force."""
-    return replace(vessel, control=control_weights(params.values()))
+    """``vessel`` with the LQR weights in force (its exceedance target kept)."""
+    weights = control_weights(params.values())
+    return replace(vessel, control=replace(weights, exceedance=vessel.control.exceedance))
 
 
 def planning_base(base: Scenario | None, vessel: VesselModel,

@@ -1,8 +1,12 @@
-"""The LQR per maneuver and the shared control law (thesis 3.5)."""
+"""The LQR per maneuver, its input weight within the thrust limit, and the shared control
+law (thesis 3.5)."""
 
 from __future__ import annotations
 
 import math
+import tomllib
+from dataclasses import replace
+from pathlib import Path
 
 import control
 import numpy as np
@@ -14,9 +18,14 @@ from algorithms.control import (
     design_controller,
     reference_local_error,
     reference_local_system,
+    stationary_exceedance,
 )
+from algorithms.error_stats import plan_controllers, predict
 from algorithms.maneuvers import trim_library
 from algorithms.model import load_vessel
+from algorithms.plan_io import parse_plan
+from algorithms.scenario import load_scenario
+from sim.montecarlo import run_plan
 
 MODEL = load_vessel()
 TRIMS = trim_library(MODEL, 0.15, math.radians(9.0))
@@ -79,3 +88,47 @@ def test_reference_local_error_wraps_heading_and_rotates_position():
     # The reference points along -X (rotated 0.1 rad): +Y in the world is to its starboard
     # and slightly behind.
     assert e0[3:5] == pytest.approx([-math.sin(0.1), -math.cos(0.1)])
+
+
+def test_exceedance_rule_holds_a_noisy_trim_at_its_target():
+    # At three times the icebreaker's noise the thesis's r would put trim b's stationary
+    # command above the thrust limit far more than the file's 5%; the rule scales r until
+    # it is 5%. Measured: the limited, paced vessel's commands after 30 s of a 60 s trim
+    # (200 runs): 5.9% above the limit (5.4% on an ideal actuator that only counts them);
+    # the tolerance is about three times the Monte Carlo's spread over seeds.
+    base = load_scenario("scenarios/eccbaw.toml")
+    vessel = base.vessel.with_noise_scale(3.0)
+    nu_r = TRIMS["b"].nu
+    ctrl = design_controller(vessel, nu_r, position_feedback=True)
+    assert ctrl.input_scale > 2.0
+    assert stationary_exceedance(vessel, nu_r, ctrl.K, True) == pytest.approx(0.05, abs=2e-3)
+    thesis = design_controller(replace(vessel, control=replace(vessel.control, exceedance=1.0)),
+                               nu_r, position_feedback=True)
+    assert thesis.input_scale == 1.0
+    assert stationary_exceedance(vessel, nu_r, thesis.K, True) > 0.15
+    p = base.plan(*parse_plan("bb60"))
+    ctrls = plan_controllers(vessel, p)
+    pred = predict(p, vessel, controllers=ctrls, dt=1.0)
+    mc = run_plan(p, ctrls, vessel, runs=200, samples=(pred.maneuver, pred.tau), seed=5)
+    tau = ctrl.tau_ff - mc.e0[:, pred.t > 30.0] @ ctrl.K.T
+    assert 0.035 < np.nanmean(np.hypot(tau[..., 0], tau[..., 1]) > 1.0) < 0.08
+
+
+def test_the_thesis_gains_stand_where_they_fit_the_limit():
+    # The icebreaker at its own noise: 2.3% on a, b, c, so r is not scaled (A.5-A.7 hold)
+    for letter, trim in TRIMS.items():
+        ctrl = design_controller(MODEL, trim.nu, position_feedback=letter in "abc")
+        assert ctrl.input_scale == 1.0
+        assert stationary_exceedance(MODEL, trim.nu, ctrl.K, letter in "abc") < 0.05
+    ideal = replace(MODEL.with_noise_scale(5.0), limits=replace(MODEL.limits, thrust_max=np.inf))
+    assert design_controller(ideal, TRIMS["b"].nu, position_feedback=True).input_scale == 1.0
+
+
+@pytest.mark.parametrize("path", sorted(Path("algorithms/vessels").glob("*.toml"))
+                         + sorted(Path("scenarios/vessels").glob("*.toml")))
+def test_vessel_files_state_and_explain_their_exceedance_target(path):
+    text = path.read_text()
+    control = text[text.index("[control]"):]
+    assert tomllib.loads(control)["control"]["exceedance"] == load_vessel(path).control.exceedance
+    comment = control[:control.index("exceedance =")]
+    assert "scaled_gain" in comment and "thrust_max" in comment and "noise_scale" in comment

@@ -1,7 +1,8 @@
 """The predicted command against the thrust limit: the planar normal's mass outside a
 circle against the exact law and sampling, the mean command against the control law
-itself, and the expected time over the limit against a Monte Carlo of the nonlinear plant
-that counts (ideal actuator) the commands above it."""
+itself, the expected time over the limit against a Monte Carlo of the nonlinear plant
+that counts (ideal actuator) the commands above it; the statistical linearisation of the
+limit against sampling, and the prediction that carries it against the limited vessel."""
 
 from __future__ import annotations
 
@@ -18,10 +19,12 @@ from algorithms.saturation import (
     mean_commands,
     predicted_saturation,
     probability_outside,
+    saturated_command,
 )
 from algorithms.scenario import load_scenario
 from daemon.planner_service import PlanJob, compute_plan
 from sim.montecarlo import run_plan
+from sim.validation import COMPONENTS, compare
 
 
 def test_mass_outside_a_circle_matches_the_noncentral_chi_square_and_sampling():
@@ -74,9 +77,9 @@ def test_expected_time_over_the_limit_matches_the_monte_carlo(scenario, plan_tex
     mc = run_plan(p, ctrls, sc.vessel, runs=500, samples=(coarse.maneuver, coarse.tau),
                   seed=3, count_above=1.0)
     measured = mc.saturated_fraction
-    predicted = predicted_saturation(fine, ctrls, 1.0).expected_fraction
+    predicted = predicted_saturation(fine, ctrls, 1.0, paced=False).expected_fraction
     assert abs(predicted - measured) < 0.015, (predicted, measured)
-    planner_rate = predicted_saturation(coarse, ctrls, 1.0).expected_fraction
+    planner_rate = predicted_saturation(coarse, ctrls, 1.0, paced=False).expected_fraction
     assert measured - 0.01 < planner_rate < measured + 0.035, (planner_rate, measured)
 
 
@@ -107,3 +110,73 @@ def test_the_thrust_sentence_is_one_finished_sentence_with_its_unit():
     ideal = Saturation(float("inf"), 0.0, 0.0, 0.52, 1.0, 60.0)
     assert ideal.describe() == ("Ideal actuator: no thrust limit (the mean command peaks at "
                                 "0.52 model units of tau).")
+
+
+def _sampled_saturation(mean, cov, limit, n=1_000_000, seed=4):
+    """E[sat], E[sat'], E[pace], E[pace'] over samples of tau ~ N(mean, cov), pointwise."""
+    tau = np.random.default_rng(seed).multivariate_normal(mean, cov, n)
+    size = np.hypot(tau[:, 0], tau[:, 1])
+    over = size > limit
+    scale = np.minimum(1.0, limit / size)
+    u = tau / size[:, None]
+    jac = np.where(over[:, None, None],
+                   scale[:, None, None] * (np.eye(2) - u[:, :, None] * u[:, None, :]), np.eye(2))
+    pace_jac = np.where(over[:, None], -limit * tau / size[:, None] ** 3, 0.0)
+    return (tau * scale[:, None]).mean(0), jac.mean(0), scale.mean(), pace_jac.mean(0)
+
+
+@pytest.mark.parametrize(("mean", "cov"), [
+    ((0.131, 0.0), [[0.025**2, 0.0], [0.0, 0.435**2]]),  # trim b's stationary command
+    ((2.5, 0.3), [[0.5, 0.0], [0.0, 0.2]]),              # after a switch: far over the limit
+    ((0.9, 0.1), [[0.3, 0.1], [0.1, 0.05]]),             # correlated, at the limit
+    ((0.0, 0.0), [[1.0, 0.0], [0.0, 1.0]]),              # centred on zero
+    ((3.0, 1.0), [[0.01, 0.0], [0.0, 0.0]]),             # no spread along one axis
+])
+def test_statistical_linearisation_matches_sampling(mean, cov):
+    # Against a million samples of the pointwise derivatives (standard errors below 1e-3).
+    # The Gauss-Hermite rule converges slowly across the limit's kink: its error on the
+    # gain reaches 1e-2 (the correlated case; 2e-3 on the others), on the mean 3e-4.
+    mean, cov = np.array(mean), np.array(cov)
+    got = saturated_command(mean, cov, 1.0)
+    want_mean, want_gain, want_pace, want_pace_gain = _sampled_saturation(mean, cov, 1.0)
+    np.testing.assert_allclose(got.mean, want_mean, atol=2e-3)
+    np.testing.assert_allclose(got.gain, want_gain, atol=1.2e-2)
+    assert got.pace == pytest.approx(want_pace, abs=2e-3)
+    np.testing.assert_allclose(got.pace_gain, want_pace_gain, atol=1.2e-2)
+
+
+def test_statistical_linearisation_of_certain_commands_and_an_ideal_actuator():
+    inside = saturated_command(np.array([0.3, -0.4]), np.zeros((2, 2)), 1.0)
+    np.testing.assert_allclose(inside.mean, [0.3, -0.4], atol=1e-12)
+    np.testing.assert_allclose(inside.gain, np.eye(2), atol=1e-12)
+    over = saturated_command(np.array([0.0, 2.0]), np.zeros((2, 2)), 1.0)
+    np.testing.assert_allclose(over.mean, [0.0, 1.0], atol=1e-12)  # the direction is kept
+    np.testing.assert_allclose(over.gain, [[0.5, 0.0], [0.0, 0.0]], atol=1e-12)
+    assert over.pace == pytest.approx(0.5)
+    ideal = saturated_command(np.array([5.0, 0.0]), np.eye(2), np.inf)
+    assert ideal.pace == 1.0 and np.all(ideal.gain == np.eye(2))
+
+
+def test_the_prediction_holds_on_the_real_actuator_from_rest():
+    # The start from rest asks for 3x the thrust limit; the limited, paced vessel (300
+    # runs) against the prediction with the statistically linearised thruster, and the
+    # same prediction that assumes the force applied, which misses it. Left out: the
+    # first second and the end sample after the termination criterion. The servo's swing
+    # from rest to the first command's azimuth is not modelled: the heading mean is off by
+    # up to 0.7 sd in the first second and 0.5 sd at 1.5 s (0.16 sd with an unlimited
+    # slew rate).
+    sc = load_scenario("scenarios/eccbaw.toml")
+    p = sc.plan(*parse_plan("ec7.5"))
+    ctrls = plan_controllers(sc.vessel, p)
+    pred = predict(p, sc.vessel, controllers=ctrls)
+    ideal = predict(p, sc.ideal_actuator().vessel, controllers=ctrls)
+    mc = run_plan(p, ctrls, sc.vessel, runs=300, samples=(pred.maneuver, pred.tau), seed=7)
+    keep = (pred.t > 1.0) & (pred.t < p.duration - 0.1)
+    for name in ("cross", "heading"):
+        floor = 0.1 * float(pred.std(COMPONENTS[name]).max())
+        real = compare(pred, mc, name, floor=floor, keep=keep)
+        assert real.worst_std_ratio < 0.2 and real.worst_mean_gap < 0.6, real
+        assumed = compare(ideal, mc, name, floor=floor, keep=keep)
+        assert assumed.worst_std_ratio > 0.4 or assumed.worst_mean_gap > 1.2, assumed
+    sat = predicted_saturation(pred, ctrls, 1.0)
+    assert sat.expected_fraction == pytest.approx(mc.saturated_fraction, abs=0.06)
