@@ -27,7 +27,7 @@ from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov
 from scipy.optimize import brentq
 
 from algorithms.model import VesselModel
-from algorithms.saturation import probability_outside
+from algorithms.saturation import REACH_SD, probability_outside
 
 INPUT_SCALE_MAX = 1e4
 """Largest factor ``scaled_gain`` puts on the vessel's input weight r."""
@@ -127,7 +127,11 @@ def stationary_exceedance(model: VesselModel, nu_r: np.ndarray, K: np.ndarray,
     Sigma = solve_continuous_lyapunov(A0, -W)
     mean = -np.linalg.solve(A0, d)
     tau = -b_inv(model) @ model.a @ nu_r - K[:, :n] @ mean
-    return probability_outside(tau, K[:, :n] @ Sigma @ K[:, :n].T, model.limits.thrust_max)
+    cov = K[:, :n] @ Sigma @ K[:, :n].T
+    if math.hypot(*tau) + REACH_SD * math.sqrt(max(cov[0, 0] + cov[1, 1], 0.0)) <= (
+            model.limits.thrust_max):  # beyond REACH_SD sd: nothing to integrate
+        return 0.0
+    return probability_outside(tau, cov, model.limits.thrust_max)
 
 
 def scaled_gain(model: VesselModel, nu_r: np.ndarray, position_feedback: bool

@@ -422,10 +422,15 @@ def _step(
     """Mean and covariance after one step of length h from tau within maneuver m."""
     sat = _saturation(dyn, mean, cov) if linearize != "reference" else None
     if sat is not None:
-        pieces = 1 if sat.pace > MILD_PACE else max(1, math.ceil(h / SATURATED_STEP - 1e-9))
+        pieces = max(1, math.ceil(h / SATURATED_STEP - 1e-9))
         for i in range(pieces):
-            mean, cov = _saturated_step(dyn, m, mean, cov, tau + i * h / pieces, h / pieces,
-                                        f_global, linearize, sat if i == 0 else None)
+            # the midpoint rule: the thruster linearised half way, predicted from the start
+            t, dt = tau + i * h / pieces, h / pieces
+            half = _saturated_step(dyn, m, mean, cov, t, 0.5 * dt, f_global, linearize,
+                                   sat if i == 0 else None)
+            mid = saturated_command(dyn.tau_ff - dyn.K @ half[0], dyn.K @ half[1] @ dyn.K.T,
+                                    dyn.thrust_max)
+            mean, cov = _saturated_step(dyn, m, mean, cov, t, dt, f_global, linearize, mid)
         return mean, cov
     large = abs(mean[HEADING]) > RELINEARIZE_HEADING or max(abs(mean[0]), abs(mean[1])) > (
         RELINEARIZE_SPEED
@@ -453,10 +458,10 @@ def _step(
     return mean, cov
 
 
-SATURATED_STEP = 0.1
-"""Longest step (s of maneuver time) while the executor's clock slows (``_saturated_step``)."""
-MILD_PACE = 0.99
-"""Above this mean pace the saturation is held over a whole step."""
+SATURATED_STEP = 0.5
+"""Longest step (s of maneuver time) while the command saturates, by the midpoint rule
+(``_step``): after a start from rest as close to the Monte Carlo as steps of 0.1 s that
+hold the start's linearisation, at 40% of their cost."""
 SATURATION_REACH_SD = 4.0
 """The command is taken as within the thrust limit while its mean is this many sd inside."""
 NEGLIGIBLE_GAIN = 0.005
@@ -499,8 +504,10 @@ def _saturated_step(
     the mean error moves by the mean applied force, B (E[sat] - E[tau]) added to (3.73),
     and the spread through A0 + B (I - N) K. The executor's clock runs at the mean pace
     E[min(1, L/|tau|)]: the step lasts h / pace, the reference moves at pace nu_r (the
-    position errors grow by (1 - pace) nu_r and the frame turns at pace r_r). The
-    linearisation is held over the step from its start; the mean follows it with the
+    position errors grow by (1 - pace) nu_r and the frame turns at pace r_r), and the
+    pace's own spread (a run whose command is larger waits longer) enters the spread's
+    dynamics. The linearisation ``sat`` (default: at the step's start) is held over the
+    step; the mean follows it with the
     exact remainder by ``error_flow.flow_mean``, the covariance by ``flow_cov`` at the
     mean's Jacobian (``"mean"``). The mean force turns with the step's real time (the
     reference's heading moves only pace of that: a second-order error for a current).
@@ -552,7 +559,9 @@ def predict(
     ``linearize="reference"`` is the thesis's method: one linearisation per maneuver at
     e0 = 0, closed form (3.74)/(3.65) per step. ``"mean"`` (default) relinearises at the
     predicted mean wherever it is large (``_step``), which the Monte Carlo of the
-    nonlinear plant shows is needed after a start from rest and at large velocity steps.
+    nonlinear plant shows is needed after a start from rest and at large velocity steps,
+    and on a vessel with a thrust limit carries its saturation and the executor's pacing
+    wherever the command reaches it (``_saturated_step``; not with ``"reference"``).
     """
     controllers = plan_controllers(model, plan) if controllers is None else controllers
     W_nu = model.W_nu if W_nu is None else W_nu

@@ -4,7 +4,9 @@
 For each scenario in ``scenarios/``: the robust plan (the search ignores the thrust limit,
 so it is one plan for both actuators), its prediction, and a RUNS-run Monte Carlo of the
 nonlinear plant with hull contact on the real actuator (thrust limit, 95 deg/s servo,
-the executor's pacing) and on the ideal one. Printed per row: the worst cross-track and
+the executor's pacing) and on the ideal one, each against its own prediction (on the real
+actuator the prediction carries the thrust limit and the pacing by statistical
+linearisation, ``error_stats._saturated_step``). Printed per row: the worst cross-track and
 heading |sd_pred / sd_mc - 1|, the worst cross-track and heading mean gap in sd (all
 samples, and farther than 1 s from a planned switch), Phit predicted and measured, the
 saturated fraction of commands predicted (``algorithms.saturation``) and measured (the
@@ -27,6 +29,7 @@ from algorithms.error_stats import CROSS, HEADING, plan_controllers, predict
 from algorithms.obstacles import ObstacleMap
 from algorithms.plan_io import format_plan
 from algorithms.planner import PlanningProblem, plan
+from algorithms.saturation import predicted_saturation
 from algorithms.scenario import load_scenario
 from sim.collisions import hull_contact
 from sim.montecarlo import run_plan
@@ -55,15 +58,19 @@ def main(runs: int) -> None:
         res = plan(problem)
         p = res.plan
         ctrls = plan_controllers(real.vessel, p)
-        pred = predict(p, real.vessel, controllers=ctrls)
-        away = _away_from_switches(pred, p)
         contact = hull_contact(ObstacleMap(real.obstacles), problem.footprint) if (
             real.obstacles) else None
         print(f"{real.name}: {format_plan(p)} ({p.duration:.1f} s)")
+        limit = real.vessel.limits.thrust_max
         for label, sc in (("real", real), ("ideal", real.ideal_actuator())):
             t0 = time.perf_counter()
+            # each actuator's own prediction (the real one carries the saturation) on the
+            # same samples; the ideal one counts its commands above the real limit
+            pred = predict(p, sc.vessel, controllers=ctrls)
+            sat = predicted_saturation(pred, ctrls, limit, paced=label == "real")
+            away = _away_from_switches(pred, p)
             mc = run_plan(p, ctrls, sc.vessel, runs=runs, samples=(pred.maneuver, pred.tau),
-                          seed=11, contact=contact, count_above=real.vessel.limits.thrust_max)
+                          seed=11, contact=contact, count_above=limit)
             cells = []
             for name, i in (("cross", CROSS), ("heading", HEADING)):
                 floor = 0.1 * float(pred.std(i).max())
@@ -79,7 +86,7 @@ def main(runs: int) -> None:
                   f"{heading.worst_std_ratio:7.1%} {cross.worst_mean_gap:5.2f}|"
                   f"{cross_away.worst_mean_gap:5.2f} {heading.worst_mean_gap:5.2f}|"
                   f"{heading_away.worst_mean_gap:5.2f} {res.p_hit:7.2%}/{rate:7.2%} "
-                  f"{res.saturation.expected_fraction:5.1%}/{mc.saturated_fraction:5.1%} "
+                  f"{sat.expected_fraction:5.1%}/{mc.saturated_fraction:5.1%} "
                   f"{mc.slew_limited_fraction:5.1%} {flown:5.1f}/{p.duration:5.1f} s "
                   f"{res.p_goal:6.1%}/{p_goal:6.1%}"
                   f"  ({mc.unfinished} unfinished, {time.perf_counter() - t0:.0f} s)",

@@ -91,10 +91,11 @@ def main(runs: int) -> None:
         counted = run_plan(plan, ctrls, vessel, runs=min(runs, 2000),
                            samples=(pred.maneuver, pred.tau), seed=7, count_above=limit)
         fine = predict(plan, vessel, controllers=ctrls, dt=0.1)
+        coarse_over, fine_over = (predicted_saturation(x, ctrls, limit, paced=False)
+                                  for x in (pred, fine))
         print(f"  commands above the thrust limit {limit:g}: predicted "
-              f"{predicted_saturation(pred, ctrls, limit).expected_fraction:.1%} (0.1 s "
-              f"samples {predicted_saturation(fine, ctrls, limit).expected_fraction:.1%}), "
-              f"Monte Carlo {counted.saturated_fraction:.1%}")
+              f"{coarse_over.expected_fraction:.1%} (0.1 s samples "
+              f"{fine_over.expected_fraction:.1%}), Monte Carlo {counted.saturated_fraction:.1%}")
         mc_real = run_plan(plan, ctrls, real, runs=min(runs, 2000),
                            samples=(pred.maneuver, pred.tau), seed=7)
         report(pred, mc_real, "real actuator")
