@@ -420,17 +420,17 @@ def _step(
     linearize: str,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mean and covariance after one step of length h from tau within maneuver m."""
-    sat = _saturation(dyn, mean, cov) if linearize != "reference" else None
+    sat = _saturation(dyn, mean, cov) if linearize == "mean" else None
     if sat is not None:
         pieces = max(1, math.ceil(h / SATURATED_STEP - 1e-9))
         for i in range(pieces):
             # the midpoint rule: the thruster linearised half way, predicted from the start
             t, dt = tau + i * h / pieces, h / pieces
-            half = _saturated_step(dyn, m, mean, cov, t, 0.5 * dt, f_global, linearize,
+            half = _saturated_step(dyn, m, mean, cov, t, 0.5 * dt, f_global,
                                    sat if i == 0 else None)
             mid = saturated_command(dyn.tau_ff - dyn.K @ half[0], dyn.K @ half[1] @ dyn.K.T,
                                     dyn.thrust_max)
-            mean, cov = _saturated_step(dyn, m, mean, cov, t, dt, f_global, linearize, mid)
+            mean, cov = _saturated_step(dyn, m, mean, cov, t, dt, f_global, mid)
         return mean, cov
     large = abs(mean[HEADING]) > RELINEARIZE_HEADING or max(abs(mean[0]), abs(mean[1])) > (
         RELINEARIZE_SPEED
@@ -494,11 +494,11 @@ def _saturated_step(
     tau: float,
     h: float,
     f_global: np.ndarray,
-    linearize: str,
     sat: SaturatedCommand | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One step of h (maneuver time) on the real actuator, by statistical linearisation of
-    the thrust limit (``saturation.saturated_command``; not in the thesis).
+    """One step of h (maneuver time) on the real actuator for ``"mean"``, by statistical
+    linearisation of the thrust limit (``saturation.saturated_command``; not in the
+    thesis), with the second-order terms of ``_gaussian_correction``.
 
     The applied force is E[sat(tau)] + N (tau - E[tau]) for the Gaussian command tau, so
     the mean error moves by the mean applied force, B (E[sat] - E[tau]) added to (3.73),
@@ -507,10 +507,10 @@ def _saturated_step(
     position errors grow by (1 - pace) nu_r and the frame turns at pace r_r), and the
     pace's own spread (a run whose command is larger waits longer) enters the spread's
     dynamics. The linearisation ``sat`` (default: at the step's start) is held over the
-    step; the mean follows it with the
-    exact remainder by ``error_flow.flow_mean``, the covariance by ``flow_cov`` at the
-    mean's Jacobian (``"mean"``). The mean force turns with the step's real time (the
-    reference's heading moves only pace of that: a second-order error for a current).
+    step; the mean follows it with the exact remainder by ``error_flow.flow_mean``, the
+    covariance by ``flow_cov`` at the mean's Jacobian. The mean force turns with the
+    step's real time (the reference's heading moves only pace of that: a second-order
+    error for a current).
     """
     tau_bar = dyn.tau_ff - dyn.K @ mean
     if sat is None:
@@ -523,11 +523,8 @@ def _saturated_step(
     f_ref = _force_in_reference(f_global, m.start[2] + m.nu_r[2] * tau)
     forcing = dyn.d + dyn.B @ (sat.mean - tau_bar) - lost @ mean
     forcing[3:] += (1.0 - pace) * m.nu_r
-    if linearize == "mean":
-        forcing += _gaussian_correction(m.nu_r, mean, cov, f_ref)
-        A_cov = jacobian(A, m.nu_r, mean, *f_ref)
-    else:
-        A_cov = A
+    forcing += _gaussian_correction(m.nu_r, mean, cov, f_ref)
+    A_cov = jacobian(A, m.nu_r, mean, *f_ref)
     # the pace's own spread, dp/de = -p' K: a run whose command is larger waits longer
     # for its reference, and lives more real time per unit of maneuver time
     pace_row = -sat.pace_gain @ dyn.K
@@ -561,7 +558,8 @@ def predict(
     predicted mean wherever it is large (``_step``), which the Monte Carlo of the
     nonlinear plant shows is needed after a start from rest and at large velocity steps,
     and on a vessel with a thrust limit carries its saturation and the executor's pacing
-    wherever the command reaches it (``_saturated_step``; not with ``"reference"``).
+    wherever the command reaches it (``_saturated_step``; not ``"mean-path"``, the twin
+    of the planner's compiled legs, which assume the force applied, nor ``"reference"``).
     """
     controllers = plan_controllers(model, plan) if controllers is None else controllers
     W_nu = model.W_nu if W_nu is None else W_nu
