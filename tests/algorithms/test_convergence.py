@@ -228,6 +228,6 @@ def test_predict_and_mc_with_learn_write_the_convergence(tmp_path, capsys):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     out = tmp_path / "mc.json"
     assert main(["mc", FIG48, "--plan", PLAN, "--learn", "a11=0.1,b3=0.04", "--runs", "8",
-                 "--json", str(out)]) == 0
+                 "--convergence", "--json", str(out)]) == 0
     measured = json.loads(out.read_text())["measured"]
     assert len(measured["std"]) == len(conv["t"]) and max(measured["runs"]) == 8

@@ -175,7 +175,7 @@ def fly_missions(
         history: list[tuple[np.ndarray, np.ndarray]] = []
         refused: list[str] = []
 
-        def on_end(k: int, data: LearningData, plan=plan, check=check, state=state,
+        def on_end(_run: int, k: int, data: LearningData, plan=plan, check=check, state=state,
                    history=history, refused=refused) -> tuple[Controller, ...] | None:
             update = learn(state["learner"], data, check)
             state["learner"] = update.learner

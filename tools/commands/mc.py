@@ -1,4 +1,8 @@
-"""`usv mc`: a Monte Carlo of the nonlinear plant executing a plan, beside the prediction."""
+"""`usv mc`: a Monte Carlo of the nonlinear plant executing a plan, beside the prediction.
+
+With ``--learn`` the integrated mission (``tools.integrated_runs``): true parameters drawn
+from the prior per run, the controllers relearned after every maneuver, the collision rate
+against Phit; ``--learn --convergence`` is the convergence check of the learner alone."""
 
 from __future__ import annotations
 
@@ -6,9 +10,13 @@ import argparse
 
 import numpy as np
 
+from algorithms.collision import plan_collision_probability
 from algorithms.error_stats import plan_controllers, predict
+from algorithms.learning import a_priori
 from algorithms.maneuvers import Plan
-from algorithms.plan_io import format_plan, plan_to_json
+from algorithms.model import PARAM_INDEX, PARAM_NAMES
+from algorithms.obstacles import Footprint, ObstacleMap
+from algorithms.plan_io import format_plan, format_probability, plan_to_json
 from algorithms.scenario import Scenario
 from daemon.errors import UserError
 from sim.convergence_runs import MeasuredConvergence, measure_convergence, sample_points
@@ -30,8 +38,9 @@ from tools.commands.predict import (
     plan_convergence,
     prediction_json,
 )
+from tools.integrated_runs import integrated_runs
 from tools.learning_runs import PLANT_DT, sitl_learning_runs
-from tools.progress import simulated
+from tools.progress import bar, simulated
 
 ALONG_NOTE = (
     "         (a known limit, see the README: the along-track sd is about 1 cm and "
@@ -48,11 +57,57 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--dt", type=float, default=0.5, help="sample interval in seconds")
     add_learn_arguments(p)
+    p.add_argument("--convergence", action="store_true",
+                   help="with --learn: the convergence check instead (estimates drawn around "
+                        "the truth, batch learning, no controller update)")
     p.set_defaults(func=run)
 
 
+def integrated_monte_carlo(args: argparse.Namespace, scenario: Scenario, plan: Plan) -> int:
+    """``--learn``: true parameters drawn from the prior per run, the learner updating the
+    controllers after every maneuver; the measured collision rate beside the prediction."""
+    prior_sd = parse_learn(args.learn)
+    free, P0 = prior_of(prior_sd)
+    vessel = scenario.vessel
+    prior = a_priori(vessel.beta, P0, free)
+    obstacles, footprint = ObstacleMap(scenario.obstacles), Footprint()
+    p_known = plan_collision_probability(plan, vessel, obstacles, footprint)
+    drawn = ", ".join(f"{n} ~ N({vessel.param(n):.4g}, {sd:.3g}^2)" for n, sd in prior_sd.items())
+    print(f"plan {format_plan(plan)}: {args.runs} runs, true {drawn} per run, the learner "
+          f"updating the controllers after every maneuver (data at {args.rate:g} Hz)")
+    with bar(args.runs * len(plan.maneuvers), "maneuvers flown", "maneuver") as shown:
+        mc = integrated_runs(plan, vessel, prior, obstacles, footprint, runs=args.runs,
+                             rate_hz=args.rate, seed=args.seed,
+                             progress=lambda _: shown.update(1))
+    lo, hi = mc.interval()
+    print(f"predicted Phit {format_probability(p_known)} (known model)")
+    print(f"measured  {format_probability(mc.rate)} [{format_probability(lo)}, "
+          f"{format_probability(hi)}] 95% ({mc.collisions} of {mc.runs} runs touched an "
+          f"obstacle) in {mc.wall_time_s:.1f} s")
+    names = [n for n in PARAM_NAMES if free[PARAM_INDEX[n]]]  # beta order, as mc.truth
+    for j, name in enumerate(names):
+        err = mc.final[:, j] - mc.truth[:, j]
+        print(f"learned   {name}: estimate - truth at the end sd {np.std(err, ddof=1):.3g} "
+              f"(mean {np.mean(err):+.3g}), predicted sd {np.median(mc.final_std[:, j]):.3g} "
+              "(median)")
+    flipped = mc.flipped(names, vessel.beta)
+    print(f"          alpha > 1 in {int(np.sum(mc.alpha > 1))} runs, {mc.refused} updates "
+          f"refused; {int(flipped.sum())} runs drew an input gain of the other sign than its "
+          f"estimate ({int(mc.hit[flipped].sum())} of them collided)")
+    if args.json:
+        write_json(args.json, {
+            "scenario": scenario.name, "plan": plan_to_json(plan), "runs": args.runs,
+            "seed": args.seed, "prior_std": prior_sd, "p_hit_known": p_known,
+            "collisions": mc.collisions, "rate": mc.rate, "interval": [lo, hi],
+            "truth": mc.truth.tolist(), "final": mc.final.tolist(),
+            "final_std": mc.final_std.tolist(), "alpha": mc.alpha.tolist(),
+            "refused": mc.refused})
+    return 0
+
+
 def learning_monte_carlo(args: argparse.Namespace, scenario: Scenario, plan: Plan) -> int:
-    """``--learn``: the learner on every run's noisy plant data against the prediction."""
+    """``--learn --convergence``: the learner on every run's noisy plant data against the
+    predicted convergence (no controller update)."""
     conv = plan_convergence(scenario, plan, args.learn, args.rate, args.dt)
     free, P0 = prior_of(parse_learn(args.learn))
     vessel = scenario.vessel
@@ -96,9 +151,13 @@ def run(args: argparse.Namespace) -> int:
     if args.learn is not None:
         parse_learn(args.learn)
         check_learning_rate(args.rate, PLANT_DT)
+    elif args.convergence:
+        raise UserError("--convergence needs --learn NAME=SD,...")
     scenario, plan = load_scenario_and_plan(args)
-    if args.learn is not None:
+    if args.learn is not None and args.convergence:
         return learning_monte_carlo(args, scenario, plan)
+    if args.learn is not None:
+        return integrated_monte_carlo(args, scenario, plan)
     pred = predict(plan, scenario.vessel, dt=args.dt)
     with simulated(plan.duration, f"{args.runs} runs, plan time") as progress:
         mc = run_plan(
