@@ -109,7 +109,7 @@ class LearnerService:
         alpha = tuple(float(a) for a in s.alpha_history[-1]) if s.missions else ()
         self.bus["model"].publish(ModelMessage(
             self.bus.clock.now_ns(), tuple(map(float, s.beta)), tuple(map(float, s.std)),
-            s.missions, tuple(np.nan_to_num(alpha, nan=0.0))))
+            s.missions, tuple(np.nan_to_num(alpha, nan=0.0)), tuple(map(float, s.cov.ravel()))))
 
     def _event(self, severity: Severity, text: str) -> None:
         self.bus["events"].publish(Event(self.bus.clock.now_ns(), severity, "learner", text))

@@ -143,6 +143,14 @@ class PlanMessage:
     cross_track_std: tuple[float, ...] = ()
     request_id: int = 0
     planner: str = ""
+    uncertain: tuple[str, ...] = ()
+    """The free parameters planned with their uncertainty (Algorithm 11), in beta's order."""
+    uncertain_sd: tuple[float, ...] = ()
+    """Their standard deviations when the plan was made (the learned model's)."""
+    end_sd: tuple[float, ...] = ()
+    """Their standard deviations predicted at the plan's end (the learning it plans)."""
+    p_hit_known: float | None = None
+    """With uncertain parameters: Phit were the model known (the estimate alone)."""
 
 
 @dataclass(frozen=True)
@@ -166,6 +174,8 @@ class ModelMessage:
     std: tuple[float, ...]
     missions: int = 0
     alpha: tuple[float, ...] = field(default_factory=tuple)
+    covariance: tuple[float, ...] = ()
+    """The 10x10 covariance, row-major (empty: diagonal, ``std`` squared)."""
 
 
 @dataclass(frozen=True)

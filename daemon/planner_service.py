@@ -12,7 +12,10 @@ before it takes a job, and says when it has; the plan timeout runs from then. Un
 first worker has, ``planner_readiness`` says not ready and AUTO is refused ("planner
 warming up", ``daemon.modes``). The search has PLAN_BUDGET_SHARE of the timeout
 (``planner.Termination``): when it runs out the best plan found so far is published with
-its bound instead of a failure.
+its bound instead of a failure. The parameters the config's ``[learning]`` frees are planned
+with the learned model's covariance (Algorithm 11, ``learned_uncertainty``), so the boat
+practices while it is unsure; the PlanMessage (zenoh's ``plan``) and the plan's event (a
+MAVLink STATUSTEXT) say which were uncertain, by how much, and the Phit were they known.
 """
 
 from __future__ import annotations
@@ -35,7 +38,8 @@ from shapely.geometry import Polygon
 from algorithms import planner
 from algorithms.error_stats import CROSS, plan_controllers
 from algorithms.maneuvers import Plan
-from algorithms.model import ModelError, VesselModel
+from algorithms.model import N_PARAMS, PARAM_INDEX, PARAM_NAMES, ModelError, VesselModel
+from algorithms.model_uncertainty import ModelUncertainty
 from algorithms.plan_io import format_plan, format_probability, plan_to_json
 from algorithms.scenario import Scenario
 from daemon import sdnotify
@@ -55,6 +59,8 @@ from daemon.tuning import planning_base, tuned_vessel
 log = logging.getLogger(__name__)
 
 PATH_POINTS = 60
+QUADRATURE_ORDER = 2
+"""Gauss-Hermite points per free parameter (the thesis's 5.5 uses second order)."""
 PLAN_BUDGET_SHARE = 0.5
 """Share of the plan timeout the search may take before it returns its best plan so far:
 the rest is for the prediction of the plan found and the way back."""
@@ -73,6 +79,8 @@ class PlanJob:
     share of it the nominal end may use)."""
     budget_s: float = math.inf
     """The search's wall-clock budget (``planner.Termination``)."""
+    uncertainty: ModelUncertainty | None = None
+    """The free parameters with the learned covariance (Algorithm 11), or None: known model."""
 
 
 @dataclass(frozen=True)
@@ -95,6 +103,10 @@ class PlanOutcome:
     error: str = ""
     bound: float = 1.0
     """The plan's cost over a lower bound of the least cost (``PlanResult.bound``)."""
+    p_hit_known: float | None = None
+    end_sd: tuple[float, ...] = ()
+    """``PlanResult.phit_known`` and the free parameters' predicted sd at the plan's end."""
+    unstable_points: int = 0
 
 
 # --- the worker ----------------------------------------------------------------------------
@@ -105,7 +117,8 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
     try:
         problem = planner.PlanningProblem.from_scenario(job.scenario, start=job.start,
                                                         start_letter="e", cw=job.cw,
-                                                        success_tolerance=job.success_tolerance)
+                                                        success_tolerance=job.success_tolerance,
+                                                        uncertainty=job.uncertainty)
         result = planner.plan(problem, termination=planner.Termination(budget_s=job.budget_s))
         plan, pred = result.plan, result.prediction
         controllers = plan_controllers(job.scenario.vessel, plan)
@@ -119,6 +132,9 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
         tuple((float(x), float(y)) for x, y in pred.mean_pose[::step, :2]),
         tuple(float(s) for s in pred.std(CROSS)[::step]),
         result.saturation.describe() if result.saturation.exceeded else "", bound=result.bound,
+        p_hit_known=result.phit_known, unstable_points=result.unstable_points,
+        end_sd=() if job.uncertainty is None else tuple(
+            float(result.parameter_sd.get(n, math.nan)) for n in job.uncertainty.names),
     )
 
 
@@ -189,6 +205,26 @@ region, so the vessel would arrive outside it about half the time; planning to h
 tolerance leaves the other half for the path-following error."""
 
 
+def learned_uncertainty(model: Any, free: dict[str, float], order: int,
+                        learning_rate_hz: float) -> ModelUncertainty | None:
+    """The free parameters (the config's ``[learning]`` ones) with the covariance of the model
+    in force (a ``ModelMessage``; None: before any, the config's a priori sds), as the
+    planner takes them (5.4); None when none is free or uncertain."""
+    names = tuple(n for n in PARAM_NAMES if n in free)
+    if model is None:
+        P = np.diag([free[n] ** 2 for n in names])
+    else:
+        cov = (np.reshape(model.covariance, (N_PARAMS, N_PARAMS)) if model.covariance
+               else np.diag(np.square(model.std)))
+        idx = [PARAM_INDEX[n] for n in names]
+        P = cov[np.ix_(idx, idx)]
+    keep = [j for j in range(len(names)) if P[j, j] > 0.0]
+    if not keep:
+        return None
+    return ModelUncertainty(tuple(names[j] for j in keep), P[np.ix_(keep, keep)], order,
+                            learning_rate_hz)
+
+
 def mission_scenario(base: Scenario, mission: Mission, model: VesselModel) -> Scenario:
     """The planning problem: the base scenario's speeds (the mission's nominal speed if it
     has one) with the mission's goal and obstacles, the model in force, and
@@ -197,6 +233,22 @@ def mission_scenario(base: Scenario, mission: Mission, model: VesselModel) -> Sc
     return replace(base, vessel=model, goal=tuple(mission.goal),
                    goal_tolerance=PLANNING_TOLERANCE_SHARE * mission.goal_tolerance,
                    obstacles=obstacles, U=base.U if mission.speed is None else mission.speed)
+
+
+def uncertainty_text(message: PlanMessage) -> str:
+    """``; uncertain b3 sd 0.05 -> 0.024, Phit known-model 3.1%`` for a plan made with
+    model uncertainty (empty otherwise): which parameters, how uncertain at the start and
+    at the plan's predicted end, and the Phit were the model known."""
+    if not message.uncertain:
+        return ""
+    parts = []
+    for j, name in enumerate(message.uncertain):
+        end = message.end_sd[j] if j < len(message.end_sd) else math.nan
+        parts.append(f"{name} sd {message.uncertain_sd[j]:.2g}"
+                     + (f" -> {end:.2g}" if math.isfinite(end) else ""))
+    known = ("" if message.p_hit_known is None
+             else f", Phit known-model {format_probability(message.p_hit_known)}")
+    return f"; uncertain {', '.join(parts)}{known}"
 
 
 class PlannerService:
@@ -208,9 +260,13 @@ class PlannerService:
     """
 
     def __init__(self, bus: Bus, base: Scenario | None, vessel: VesselModel,
-                 timeout_s: float = 60.0, params: ParameterStore | None = None) -> None:
+                 timeout_s: float = 60.0, params: ParameterStore | None = None,
+                 free: dict[str, float] | None = None, learning_rate_hz: float = 1.0) -> None:
+        """``free``: the config's ``[learning]`` parameters with their a priori sds, planned
+        with the learned model's uncertainty (``learned_uncertainty``)."""
         self.bus, self.base, self.vessel, self.timeout_s = bus, base, vessel, timeout_s
         self.params = params
+        self.free, self.learning_rate_hz = dict(free or {}), learning_rate_hz
         self.worker: PlanWorker | None = None
         self._readiness(PlannerReadiness(False))  # before any task runs: AUTO waits
 
@@ -277,8 +333,10 @@ class PlannerService:
             model = model.with_beta(np.array(model_msg.value.beta))
         assert base is not None
         scenario = mission_scenario(base, mission.value, model)
+        uncertainty = learned_uncertainty(None if model_msg is None else model_msg.value,
+                                          self.free, QUADRATURE_ORDER, self.learning_rate_hz)
         return PlanJob(request.request_id, scenario, np.array(request.start, dtype=float), cw,
-                       mission.value.goal_tolerance)
+                       mission.value.goal_tolerance, uncertainty=uncertainty)
 
     async def _solve(self, request: PlanRequest) -> None:
         job = self._job(request)
@@ -321,28 +379,32 @@ class PlannerService:
         if outcome.plan is None:
             self._fail(request.request_id, outcome.error)
             return
-        self._publish(outcome, time.monotonic() - started)
+        self._publish(outcome, job, time.monotonic() - started)
 
     def _replace_worker(self) -> None:
         assert self.worker is not None
         self.worker.kill()
         self.worker = PlanWorker()
 
-    def _publish(self, outcome: PlanOutcome, wall_time_s: float) -> None:
+    def _publish(self, outcome: PlanOutcome, job: PlanJob, wall_time_s: float) -> None:
         plan = outcome.plan
         assert plan is not None
         now = self.bus.clock.now_ns()
+        u = job.uncertainty
         message = PlanMessage(
             now, format_plan(plan), json.dumps(plan_to_json(plan)), plan.duration,
             outcome.p_hit, outcome.cost, outcome.iterations, wall_time_s, outcome.mean_path,
-            outcome.cross_track_std, outcome.request_id, outcome.planner)
+            outcome.cross_track_std, outcome.request_id, outcome.planner,
+            () if u is None else u.names,
+            () if u is None else tuple(float(x) for x in np.sqrt(np.diag(u.covariance))),
+            outcome.end_sd, outcome.p_hit_known)
         self.bus["plan"].publish(message)
         bound = "" if outcome.bound == 1.0 else (
             f", budget spent: cost at most {outcome.bound:.3f}x the least")
         self._event(Severity.INFO, f"plan {message.plan} ({plan.duration:.1f} s, Phit "
                     f"{format_probability(outcome.p_hit)}, P_goal "
                     f"{format_probability(outcome.p_goal)}, cost {outcome.cost:.1f}{bound}) by "
-                    f"{outcome.planner} in {wall_time_s:.2f} s")
+                    f"{outcome.planner} in {wall_time_s:.2f} s{uncertainty_text(message)}")
         if outcome.saturation:
             self._event(Severity.WARNING, f"plan {message.plan}: {outcome.saturation}")
         self.bus["plan_ready"].publish(
