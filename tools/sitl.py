@@ -148,6 +148,12 @@ class SitlWorld:
                 group.create_task(twin.run())
             group.create_task(self._step())
 
+    def change_truth(self, beta: np.ndarray) -> None:
+        """The true vessel's parameters become ``beta`` (a thruster swapped between missions,
+        the thesis's 5.5 mission 3)."""
+        self.truth = self.truth.with_beta(beta)
+        self.plant.model = self.truth
+
     def teleport(self, pose: np.ndarray) -> None:
         """Put the vessel at ``pose``, at rest (carried back to the start)."""
         self.state = PlantState.at(1, pose)
@@ -223,14 +229,17 @@ class SitlTelemetry:
 
 def sitl_config(world: SitlWorld, scenario_path: Path, out: Path, *,
                 control_rate_hz: float = 10.0, extra: str = "",
-                signing_key_file: Path | None = None) -> Path:
+                signing_key_file: Path | None = None,
+                prior_std: dict[str, float] | None = None) -> Path:
     """Write the daemon's configuration for ``world`` into its work directory; its MAVLink
     and zenoh links talk on loopback at ``world.telemetry`` (signed with the key file's
-    key if one is given)."""
+    key if one is given). ``prior_std``: the ``[learning]`` free parameters and their a
+    priori sds (default b3 = 0.01)."""
     signing = ("" if signing_key_file is None
                else f'signing_key_file = "{Path(signing_key_file).resolve()}"')
     a, b = world.baseline.positions
     tm = world.telemetry
+    prior = ", ".join(f"{n} = {sd!r}" for n, sd in (prior_std or {"b3": 0.01}).items())
     text = f"""# Written by usv sitl: the daemon's devices are the SITL twins.
 vessel = "{vessel_ref(scenario_path)}"
 mission = "{Path(scenario_path).resolve()}"
@@ -256,7 +265,7 @@ backend = "sysfs"
 sysfs_root = "{world.workdir / 'pwm'}"
 
 [learning]
-prior_std = {{ b3 = 0.01 }}
+prior_std = {{ {prior} }}
 
 [paths]
 state_dir = "{out / 'state'}"
@@ -324,14 +333,16 @@ def sitl_workdir() -> Iterator[Path]:
 async def sitl_daemon(scenario_path: Path, out: Path, *, speed: float, rate: float = 10.0,
                       seed: int = 0, extra: str = "", vehicle_id: str = "sitl",
                       stop: asyncio.Event | None = None, zenoh_connect: tuple[str, ...] = (),
-                      signing_key_file: Path | None = None
+                      signing_key_file: Path | None = None,
+                      prior_std: dict[str, float] | None = None
                       ) -> AsyncIterator[tuple[SitlWorld, Bus]]:
     """The world and the daemon (in this process, on its bus) running; both stopped and the
     ptys closed on exit. ``extra`` is appended to the daemon's config; ``vehicle_id`` is
     the zenoh vehicle id (and gives the MAVLink system id, :func:`mavlink_system_id`).
     ``stop`` is the daemon's stop event, which it also sets on SIGTERM and SIGINT (watch it
     to end early). ``zenoh_connect``: endpoints its zenoh session connects to (a fleet's).
-    ``signing_key_file``: the MAVLink link signs with this key and drops unsigned input."""
+    ``signing_key_file``: the MAVLink link signs with this key and drops unsigned input.
+    ``prior_std``: the daemon's free parameters and their a priori sds (``sitl_config``)."""
     from daemon.app import declare_topics, run_daemon  # the daemon runs on the SITL's bus
     from daemon.config import load_config
 
@@ -345,7 +356,8 @@ async def sitl_daemon(scenario_path: Path, out: Path, *, speed: float, rate: flo
         world.telemetry = replace(world.telemetry, connect=tuple(zenoh_connect))
         config = load_config(sitl_config(world, scenario_path, Path(out).resolve(),
                                          control_rate_hz=rate, extra=extra,
-                                         signing_key_file=signing_key_file))
+                                         signing_key_file=signing_key_file,
+                                         prior_std=prior_std))
         stop = stop or asyncio.Event()
         world_task = asyncio.create_task(world.run())
         daemon = asyncio.create_task(run_daemon(config, bus, stop))
@@ -371,6 +383,10 @@ class MissionSummary:
     true_distance: float
     track: list[tuple[float, float, float, float]] = field(default_factory=list)
     """The true (t, X, Y, psi) from the switch to AUTO to the end of this mission."""
+    prior: ModelMessage | None = None
+    """The model in force when the mission was planned (``model`` is the one after it)."""
+    truth: np.ndarray | None = None
+    """The true parameter vector the plant flew this mission with."""
 
 
 class HarnessTimeoutError(TimeoutError):
@@ -450,11 +466,13 @@ class MissionFailedError(RuntimeError):
 
 async def fly(world: SitlWorld, bus: Bus, missions: int,
               on_end: Callable[[MissionSummary], None] | None = None,
-              first_number: int = 1) -> list[MissionSummary]:
+              first_number: int = 1,
+              before: Callable[[int], None] | None = None) -> list[MissionSummary]:
     """Fly ``missions`` missions to the scenario's goal, numbered from ``first_number``; a
-    summary of each, also handed to ``on_end`` as each mission ends. MissionFailedError as soon
-    as the daemon reports that it could not plan one (it holds then: nothing more would
-    happen)."""
+    summary of each, also handed to ``on_end`` as each mission ends; ``before`` is called
+    with each mission's number in this run (1, 2, ...) before it starts (e.g. to change the
+    truth). MissionFailedError as soon as the daemon reports that it could not plan one (it
+    holds then: nothing more would happen)."""
     clock = world.clock
     await wait_for(lambda: bus["state"].latest is not None, clock, 30.0, "a state estimate")
     await arm(world, bus)
@@ -462,6 +480,9 @@ async def fly(world: SitlWorld, bus: Bus, missions: int,
     for k in range(first_number, first_number + missions):
         if k > first_number:
             await carry_to_start(world, bus)
+        if before is not None:
+            before(k - first_number + 1)
+        prior = bus["model"].latest
         first = len(world.track)
         results = bus["mission_result"].subscribe(4)
         failures = bus["plan_failure"].subscribe(4)
@@ -491,7 +512,9 @@ async def fly(world: SitlWorld, bus: Bus, missions: int,
         goal = np.array(world.scenario.goal)
         true_distance = float(np.hypot(*(world.state.eta[0, :2] - goal)))
         summaries.append(MissionSummary(k, plan, result, model, true_distance,
-                                        world.track[first:]))
+                                        world.track[first:],
+                                        None if prior is None else prior.value,
+                                        world.truth.beta.copy()))
         if on_end is not None:
             on_end(summaries[-1])
         for sub in (results, failures, plans, models):

@@ -1,5 +1,6 @@
 """`usv sitl [SCENARIO] [--missions N] [--speed X] [--vehicle-id ID] [--idle S]
-[--signing PASSPHRASE]`: the daemon flying missions in SITL.
+[--signing PASSPHRASE] [--learn b3=0.05] [--change "b3*2@mission3"]`: the daemon flying
+missions in SITL.
 
 Starts the SITL plant with its sensor and actuator twins on pseudo-terminals and a
 temporary sysfs PWM tree (``tools.sitl``), and the real daemon in this process on a config
@@ -16,6 +17,12 @@ wall-clock seconds after its missions; ``--missions 0 --idle S`` flies none and 
 disarmed (one of a fleet commanded by ``usv gcs``). ``--foxglove [PORT]`` serves the live
 view to Foxglove on ws://127.0.0.1:PORT (default 8765). SIGTERM or Ctrl-C stops the daemon
 cleanly (log files finished, zenoh session closed).
+
+``--learn NAME=SD,...`` frees those parameters in the daemon's ``[learning]`` (default
+b3 = 0.01): its planner plans with their learned uncertainty, its learner learns them.
+``--change NAME{*,+,=}X@missionK`` changes the plant's truth before this run's mission K
+(the thesis's four-mission procedure, 5.5); with either, each mission also prints its row
+of Table 5.2: plan, T, Phit, estimate and sd before and after, alpha, truth.
 """
 
 from __future__ import annotations
@@ -34,14 +41,16 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from algorithms.model import PARAM_INDEX, PARAM_NAMES
+from algorithms.model import PARAM_INDEX, PARAM_NAMES, ModelError
 from algorithms.plan_io import format_probability
 from algorithms.scenario import Scenario, load_scenario
 from daemon.config import CONTROL_RATE_HZ
 from daemon.errors import UserError
 from daemon.mavlink_link import write_signing_key
 from daemon.mission_intake import InvalidMissionError, check_mission, scenario_mission
-from tools.commands.learn import parameter_alpha
+from daemon.planner_service import uncertainty_text
+from tools.commands._shared import parse_learn
+from tools.commands.learn import Change, parameter_alpha, parse_changes
 from tools.sitl import (
     HarnessTimeoutError,
     MissionFailedError,
@@ -88,7 +97,42 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--signing", metavar="PASSPHRASE",
                    help="sign MAVLink with the passphrase's key (MAVProxy: signing key "
                         "PASSPHRASE); unsigned commands are then dropped")
+    p.add_argument("--learn", help="free parameters and their a priori sd for the daemon's "
+                   "learner and planner, e.g. b3=0.05 (default b3=0.01)")
+    p.add_argument("--change", action="append", default=[], metavar="CHANGE",
+                   help="change the true plant before a mission of this run, e.g. "
+                        "b3*2@mission3 (repeatable)")
     p.set_defaults(func=main)
+
+
+TABLE_HEADER = (f"{'Mission':>7} {'Motion plan':<16} {'T (s)':>6} {'Phit':>7} {'Param':<5} "
+                f"{'beta_0':>9} {'sd_0':>8} {'beta_N':>9} {'sd_N':>8} {'alpha':>6} "
+                f"{'truth':>9}")
+"""The layout of Tables 5.2-5.4, with the plant's truth beside."""
+
+
+def table_rows(s: MissionSummary, names: list[str]) -> list[str]:
+    """One mission's rows of Table 5.2, one per free parameter: the model in force before
+    it (what it was planned with) and after it (the posterior of 4.5.2)."""
+    rows = []
+    for j, name in enumerate(names):
+        i = PARAM_INDEX[name]
+        if j == 0 and s.plan is not None:
+            head = (f"{s.mission:>7} {s.plan.plan:<16} {s.plan.duration:6.1f} "
+                    f"{format_probability(s.plan.p_hit):>7}")
+        else:
+            head = f"{s.mission if j == 0 else '':>7} {'':<16} {'':>6} {'':>7}"
+
+        def cell(m, width: int, i: int = i) -> str:
+            return (f"{m.beta[i]:>9.4g} {m.std[i]:>{width}.3g}" if m is not None
+                    else f"{'-':>9} {'-':>{width}}")
+
+        alpha = (parameter_alpha(s.model.alpha, name) if s.model is not None and s.model.alpha
+                 else float("nan"))
+        truth = f"{s.truth[i]:>9.4g}" if s.truth is not None else f"{'-':>9}"
+        rows.append(f"{head} {name:<5} {cell(s.prior, 8)} {cell(s.model, 8)} {alpha:>6.3g} "
+                    f"{truth}")
+    return rows
 
 
 def summary_lines(s: MissionSummary) -> list[str]:
@@ -99,6 +143,8 @@ def summary_lines(s: MissionSummary) -> list[str]:
         lines.append(f"  predicted  T = {s.plan.duration:.1f} s, Phit = "
                      f"{format_probability(s.plan.p_hit)}, cost = {s.plan.cost:.1f} s, "
                      f"planned in {s.plan.wall_time_s:.2f} s")
+        if s.plan.uncertain:
+            lines.append(f"  model      {uncertainty_text(s.plan).removeprefix('; ')}")
     if s.result is not None:
         outcome = "reached the goal" if s.result.reached else "did NOT reach the goal"
         lines.append(f"  outcome    {outcome}: {s.result.reason}, {s.result.duration:.1f} s, "
@@ -160,11 +206,14 @@ async def run_sitl(scenario_path: Path, missions: int, speed: float, rate: float
                    connect: tuple[str, ...] = (), foxglove_port: int | None = None,
                    signing: str | None = None,
                    on_end: Callable[[MissionSummary], None] | None = None,
-                   first_number: int = 1) -> list[MissionSummary] | None:
+                   first_number: int = 1, prior_std: dict[str, float] | None = None,
+                   changes: tuple[Change, ...] = ()) -> list[MissionSummary] | None:
     """Fly the missions (numbered from ``first_number``, each handed to ``on_end`` as it
     ends), then idle in HOLD for ``idle_s`` s; returns the missions' summaries, or None if
     SIGTERM/SIGINT stopped it before the missions ended. ``foxglove_port``: serve the
-    Foxglove live view there; ``signing``: the MAVLink signing passphrase."""
+    Foxglove live view there; ``signing``: the MAVLink signing passphrase; ``prior_std``:
+    the daemon's free parameters; ``changes``: of the plant's truth, before this run's
+    mission K."""
     loop = asyncio.get_running_loop()
     foxglove = ("" if foxglove_port is None else
                 f"\n[foxglove]\nenabled = true\nport = {foxglove_port}\n")
@@ -178,7 +227,15 @@ async def run_sitl(scenario_path: Path, missions: int, speed: float, rate: float
     async with sitl_daemon(scenario_path, out, speed=speed, rate=rate, seed=seed,
                            vehicle_id=vehicle_id, stop=terminated,
                            zenoh_connect=connect, extra=foxglove,
-                           signing_key_file=key_file) as (world, bus):
+                           signing_key_file=key_file, prior_std=prior_std) as (world, bus):
+
+        def before(mission: int) -> None:
+            beta = world.truth.beta
+            for change in changes:
+                if change.mission == mission:
+                    beta = change.apply(beta)
+            if beta is not world.truth.beta:
+                world.change_truth(beta)
         tm = world.telemetry
         signed = ", signed" if signing is not None else ""
         print(f"MAVLink: a ground station on udpin:127.0.0.1:{tm.mavlink_port} (system "
@@ -192,7 +249,7 @@ async def run_sitl(scenario_path: Path, missions: int, speed: float, rate: float
         async def work() -> None:
             nonlocal summaries
             if missions:
-                summaries = await fly(world, bus, missions, on_end, first_number)
+                summaries = await fly(world, bus, missions, on_end, first_number, before)
             else:
                 await wait_for(lambda: bus["state"].latest is not None, world.clock, 30.0,
                                "a state estimate")
@@ -242,6 +299,15 @@ def main(args: argparse.Namespace) -> int:
         check_mission(scenario_mission(scenario))
     except InvalidMissionError as exc:
         raise UserError(f"{args.scenario}: {exc}") from None
+    prior_std = parse_learn(args.learn) if args.learn is not None else None
+    changes = parse_changes(args.change, args.missions)
+    try:
+        for change in changes:
+            scenario.vessel.with_beta(change.apply(scenario.vessel.beta))
+    except ModelError as exc:
+        raise UserError(f"--change: {exc}") from None
+    names = [n for n in PARAM_NAMES if n in (prior_std or {"b3": 0.01})]
+    table = prior_std is not None or bool(changes)
     out = args.out
     if args.fresh:
         (out / "state" / "learned_model.json").unlink(missing_ok=True)
@@ -253,14 +319,18 @@ def main(args: argparse.Namespace) -> int:
 
         def report(s: MissionSummary) -> None:
             png = out / f"mission{s.mission}.png"
-            print("\n".join([*summary_lines(s), f"  plot       {png}"]), flush=True)
+            lines = [*summary_lines(s), f"  plot       {png}"]
+            if table:
+                lines += [TABLE_HEADER, *table_rows(s, names)]
+            print("\n".join(lines), flush=True)
             plotter.submit(plot_mission, s, scenario, png)
 
         try:
             summaries = asyncio.run(run_sitl(
                 Path(args.scenario), args.missions, args.speed, args.rate, out, args.seed,
                 args.vehicle_id, args.idle, tuple(args.connect), foxglove_port=args.foxglove,
-                signing=args.signing, on_end=report, first_number=next_mission_number(out)))
+                signing=args.signing, on_end=report, first_number=next_mission_number(out),
+                prior_std=prior_std, changes=changes))
         except (MissionFailedError, HarnessTimeoutError) as exc:  # the summaries are printed
             raise UserError(f"{args.scenario}: {exc}") from None
     if summaries is None:
