@@ -138,10 +138,11 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
     )
 
 
-def _serve(conn: Connection) -> None:
-    """The worker's loop: a job in, an outcome out, until the daemon closes the pipe."""
+def _serve(conn: Connection, uncertainty: bool = False) -> None:
+    """The worker's loop: a job in, an outcome out, until the daemon closes the pipe; with
+    ``uncertainty`` its warm-up loads the integrated planner's kernels too."""
     with contextlib.suppress(EOFError, KeyboardInterrupt):
-        conn.send(planner.warm_up())  # the seconds it took: the worker is ready
+        conn.send(planner.warm_up(uncertainty))  # the seconds it took: the worker is ready
         while True:
             conn.send(compute_plan(conn.recv()))
 
@@ -160,11 +161,12 @@ def exit_description(code: int | None) -> str:
 class PlanWorker:
     """One spawned worker process and its pipe."""
 
-    def __init__(self) -> None:
+    def __init__(self, uncertainty: bool = False) -> None:
+        """``uncertainty``: its plans will have free parameters (``_serve``)."""
         ctx = multiprocessing.get_context("spawn")
         self.conn, child = ctx.Pipe()
-        self.process = ctx.Process(target=_serve, args=(child,), name="usv-planner",
-                                   daemon=True)
+        self.process = ctx.Process(target=_serve, args=(child, uncertainty),
+                                   name="usv-planner", daemon=True)
         self.process.start()
         child.close()
         self._ready: asyncio.Future | None = None
@@ -288,7 +290,7 @@ class PlannerService:
         """Serve requests until cancelled; the worker is killed on the way out."""
         requests = self.bus["plan_request"].subscribe(8)
         self._readiness(PlannerReadiness(False))
-        self.worker = PlanWorker()
+        self.worker = PlanWorker(bool(self.free))
         announcing = asyncio.create_task(self._announce_ready(self.worker))
         current: asyncio.Task | None = None
         try:
@@ -384,7 +386,7 @@ class PlannerService:
     def _replace_worker(self) -> None:
         assert self.worker is not None
         self.worker.kill()
-        self.worker = PlanWorker()
+        self.worker = PlanWorker(bool(self.free))
 
     def _publish(self, outcome: PlanOutcome, job: PlanJob, wall_time_s: float) -> None:
         plan = outcome.plan

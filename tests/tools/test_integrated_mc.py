@@ -64,7 +64,8 @@ def test_usv_mc_learn_prints_the_measured_rate_beside_the_prediction(capsys):
     assert main(["mc", PASSAGE, "--plan", "ew(5,0)", "--learn", "b3=0.02", "--runs", "8"]) == 0
     out = capsys.readouterr().out
     assert "true b3 ~ N(-0.0527, 0.02^2) per run" in out
-    assert "predicted Phit" in out and "measured " in out and "95% (" in out
+    assert "with model uncertainty (2nd-order quadrature, 2 points" in out
+    assert "with the model known" in out and "measured " in out and "95% (" in out
 
 
 def test_convergence_needs_learn(capsys):

@@ -10,11 +10,12 @@ import argparse
 
 import numpy as np
 
-from algorithms.collision import plan_collision_probability
-from algorithms.error_stats import plan_controllers, predict
+from algorithms.collision import forward_sample_time, plan_collision_probability
+from algorithms.error_stats import ManeuverDynamics, maneuver_dynamics, plan_controllers, predict
 from algorithms.learning import a_priori
 from algorithms.maneuvers import Plan
-from algorithms.model import PARAM_INDEX, PARAM_NAMES
+from algorithms.model import PARAM_INDEX, PARAM_NAMES, VesselModel
+from algorithms.model_uncertainty import ModelUncertainty, PlanRisk, plan_risk, risk_model
 from algorithms.obstacles import Footprint, ObstacleMap
 from algorithms.plan_io import format_plan, format_probability, plan_to_json
 from algorithms.scenario import Scenario
@@ -72,6 +73,7 @@ def integrated_monte_carlo(args: argparse.Namespace, scenario: Scenario, plan: P
     prior = a_priori(vessel.beta, P0, free)
     obstacles, footprint = ObstacleMap(scenario.obstacles), Footprint()
     p_known = plan_collision_probability(plan, vessel, obstacles, footprint)
+    risk = integrated_risk(plan, vessel, free, P0, args.rate, obstacles, footprint)
     drawn = ", ".join(f"{n} ~ N({vessel.param(n):.4g}, {sd:.3g}^2)" for n, sd in prior_sd.items())
     print(f"plan {format_plan(plan)}: {args.runs} runs, true {drawn} per run, the learner "
           f"updating the controllers after every maneuver (data at {args.rate:g} Hz)")
@@ -80,10 +82,14 @@ def integrated_monte_carlo(args: argparse.Namespace, scenario: Scenario, plan: P
                              rate_hz=args.rate, seed=args.seed,
                              progress=lambda _: shown.update(1))
     lo, hi = mc.interval()
-    print(f"predicted Phit {format_probability(p_known)} (known model)")
+    ratio = risk.p_hit / mc.rate if mc.rate > 0 else float("nan")
+    unstable = int(risk.unstable.sum())
+    print(f"predicted Phit {format_probability(risk.p_hit)} with model uncertainty (2nd-order "
+          f"quadrature, {len(risk.weights)} points, {unstable} unstable; the learning the plan "
+          f"predicts), {format_probability(p_known)} with the model known")
     print(f"measured  {format_probability(mc.rate)} [{format_probability(lo)}, "
           f"{format_probability(hi)}] 95% ({mc.collisions} of {mc.runs} runs touched an "
-          f"obstacle) in {mc.wall_time_s:.1f} s")
+          f"obstacle) in {mc.wall_time_s:.1f} s; predicted / measured {ratio:.2f}")
     names = [n for n in PARAM_NAMES if free[PARAM_INDEX[n]]]  # beta order, as mc.truth
     for j, name in enumerate(names):
         err = mc.final[:, j] - mc.truth[:, j]
@@ -98,11 +104,29 @@ def integrated_monte_carlo(args: argparse.Namespace, scenario: Scenario, plan: P
         write_json(args.json, {
             "scenario": scenario.name, "plan": plan_to_json(plan), "runs": args.runs,
             "seed": args.seed, "prior_std": prior_sd, "p_hit_known": p_known,
+            "p_hit": risk.p_hit, "risk": risk.to_json(),
             "collisions": mc.collisions, "rate": mc.rate, "interval": [lo, hi],
             "truth": mc.truth.tolist(), "final": mc.final.tolist(),
             "final_std": mc.final_std.tolist(), "alpha": mc.alpha.tolist(),
             "refused": mc.refused})
     return 0
+
+
+def integrated_risk(plan: Plan, vessel: VesselModel, free: np.ndarray, P0: np.ndarray,
+                    rate_hz: float, obstacles: ObstacleMap, footprint: Footprint) -> PlanRisk:
+    """The plan's Phit with model uncertainty (Algorithm 11: second-order quadrature over
+    the free parameters, the learning the plan predicts at ``rate_hz``), its controllers
+    designed on the estimate and Algorithm 7's gates at the spacing of
+    ``plan_collision_probability``."""
+    names = tuple(n for n in PARAM_NAMES if free[PARAM_INDEX[n]])
+    uncertainty = ModelUncertainty(names, P0[np.ix_(free, free)], 2, rate_hz)
+    controllers = plan_controllers(vessel, plan)
+    dyns: dict[int, ManeuverDynamics] = {}
+    dynamics = tuple(dyns.setdefault(id(c), maneuver_dynamics(vessel, c, vessel.W_nu))
+                     for c in controllers)
+    dt_obs = forward_sample_time(vessel, max(abs(m.nu_r[0]) for m in plan.maneuvers))
+    return plan_risk(plan, risk_model(vessel, uncertainty), obstacles, footprint,
+                     dt_obs=dt_obs, controllers=controllers, dynamics=dynamics)
 
 
 def learning_monte_carlo(args: argparse.Namespace, scenario: Scenario, plan: Plan) -> int:
