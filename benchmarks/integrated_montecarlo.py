@@ -6,6 +6,9 @@ model known, against RUNS runs of ``usv mc --learn`` (``tools.integrated_runs``:
 drawn from the prior per run, each run's learner redesigning its controllers after every
 maneuver as the daemon does, hull contact every control period) with the Clopper-Pearson
 95% interval; the verdict is the issue's (within 1.5x where the measured rate is above 1%).
+Beside it, to tell the parts apart: the known-model Monte Carlo of the same plan (2,000 runs
+of ``sim.montecarlo.run_plan`` on the estimate, no learning: Algorithm 7's own error), and
+the share of the integrated runs whose true b3 has the estimate's opposite sign.
 ``--ideal`` flies the thesis's ideal actuator (no thrust limit, no servo slew).
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/integrated_montecarlo.py [RUNS]
@@ -19,12 +22,15 @@ import time
 
 import numpy as np
 
+from algorithms.error_stats import plan_controllers, predict
 from algorithms.learning import a_priori
 from algorithms.model_uncertainty import ModelUncertainty
 from algorithms.obstacles import ObstacleMap
 from algorithms.plan_io import format_plan
 from algorithms.planner import PlanningProblem, plan
 from algorithms.scenario import load_scenario
+from sim.collisions import clopper_pearson, hull_contact
+from sim.montecarlo import run_plan
 from tools.commands._shared import prior_of
 from tools.commands.mc import integrated_risk
 from tools.integrated_runs import integrated_runs
@@ -60,6 +66,13 @@ def main(runs: int, names: list[str], ideal: bool) -> None:
         mc = integrated_runs(p, sc.vessel, a_priori(sc.vessel.beta, P0, free), obstacles,
                              problem.footprint, runs=runs, rate_hz=1.0, seed=7)
         lo, hi = mc.interval()
+        pred = predict(p, sc.vessel)
+        known = run_plan(p, plan_controllers(sc.vessel, p), sc.vessel, runs=2000,
+                         samples=(pred.maneuver, pred.tau), seed=7,
+                         contact=hull_contact(obstacles, problem.footprint))
+        k_hits = int(np.isfinite(known.first_contact).sum())
+        k_lo, k_hi = clopper_pearson(k_hits, 2000)
+        flipped = mc.flipped(["b3"], sc.vessel.beta)
         ratio = risk.p_hit / mc.rate if mc.rate > 0 else float("nan")
         end_sd = res.parameter_sd.get("b3", float("nan"))
         print(f"  {name:14s} b3 sd {sd:g}: plan {format_plan(p)} ({p.duration:.1f} s, planned "
@@ -69,7 +82,10 @@ def main(runs: int, names: list[str], ideal: bool) -> None:
               f"    measured  {mc.rate:7.2%} [{lo:.2%}, {hi:.2%}] in {mc.wall_time_s:.0f} s, "
               f"ratio {ratio:.2f}  {verdict(risk.p_hit, mc.rate)}; final b3 error sd "
               f"{np.std(mc.final[:, 0] - mc.truth[:, 0], ddof=1):.3g}, "
-              f"{mc.refused} updates refused", flush=True)
+              f"{mc.refused} updates refused\n"
+              f"    known model: Monte Carlo {k_hits / 2000:.2%} [{k_lo:.2%}, {k_hi:.2%}] "
+              f"against Algorithm 7's {res.phit_known:.2%}; {int(flipped.sum())} runs drew b3 > 0 "
+              f"({int(mc.hit[flipped].sum())} collided)", flush=True)
 
 
 if __name__ == "__main__":

@@ -62,6 +62,8 @@ HEADING_NOISE_DEG = 0.5
 SITL_ORIGIN = Origin(63.43, 10.39)
 """Latitude and longitude of the SITL tank's origin (for GLOBAL_POSITION_INT)."""
 RANGE_NOISE_M = 0.01
+DEFAULT_PRIOR_STD = {"b3": 0.01}
+"""The SITL daemon's ``[learning]`` free parameters unless ``usv sitl --learn`` gives them."""
 
 
 class ScaledClock:
@@ -234,12 +236,12 @@ def sitl_config(world: SitlWorld, scenario_path: Path, out: Path, *,
     """Write the daemon's configuration for ``world`` into its work directory; its MAVLink
     and zenoh links talk on loopback at ``world.telemetry`` (signed with the key file's
     key if one is given). ``prior_std``: the ``[learning]`` free parameters and their a
-    priori sds (default b3 = 0.01)."""
+    priori sds (default DEFAULT_PRIOR_STD)."""
     signing = ("" if signing_key_file is None
                else f'signing_key_file = "{Path(signing_key_file).resolve()}"')
     a, b = world.baseline.positions
     tm = world.telemetry
-    prior = ", ".join(f"{n} = {sd!r}" for n, sd in (prior_std or {"b3": 0.01}).items())
+    prior = ", ".join(f"{n} = {sd!r}" for n, sd in (prior_std or DEFAULT_PRIOR_STD).items())
     text = f"""# Written by usv sitl: the daemon's devices are the SITL twins.
 vessel = "{vessel_ref(scenario_path)}"
 mission = "{Path(scenario_path).resolve()}"

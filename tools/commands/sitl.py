@@ -52,6 +52,7 @@ from daemon.planner_service import uncertainty_text
 from tools.commands._shared import parse_learn
 from tools.commands.learn import Change, parameter_alpha, parse_changes
 from tools.sitl import (
+    DEFAULT_PRIOR_STD,
     HarnessTimeoutError,
     MissionFailedError,
     MissionSummary,
@@ -306,7 +307,7 @@ def main(args: argparse.Namespace) -> int:
             scenario.vessel.with_beta(change.apply(scenario.vessel.beta))
     except ModelError as exc:
         raise UserError(f"--change: {exc}") from None
-    names = [n for n in PARAM_NAMES if n in (prior_std or {"b3": 0.01})]
+    names = [n for n in PARAM_NAMES if n in (prior_std or DEFAULT_PRIOR_STD)]
     table = prior_std is not None or bool(changes)
     out = args.out
     if args.fresh:
