@@ -126,6 +126,9 @@ class DaemonConfig:
     """The zenoh link, or None when ``[zenoh] enabled = false``."""
     foxglove: FoxgloveConfig | None = None
     """The Foxglove live view, or None when ``[foxglove] enabled = false``."""
+    quadrature: int = 2
+    """``[learning] quadrature``: Gauss-Hermite points per free parameter the planner
+    integrates the learned uncertainty over (Algorithm 11); 0 plans as if it were known."""
 
     @property
     def origin(self) -> Origin | None:
@@ -476,6 +479,7 @@ def config_from_dict(data: dict, path: Path) -> DaemonConfig:
     prior_t.used.update(PARAM_INDEX)
     prior_t.finish()
     learning_rate = learning.number("rate_hz", 1.0, 0.0, 10.0, lo_open=True)
+    quadrature = learning.integer("quadrature", 2, 0, 8)
     if learning_rate > rate or not math.isclose(rate / learning_rate, round(rate / learning_rate)):
         problems.append(f"{where}: learning.rate_hz = {learning_rate:g} (expected a rate that "
                         f"divides control.rate_hz = {rate:g})")
@@ -501,7 +505,7 @@ def config_from_dict(data: dict, path: Path) -> DaemonConfig:
     assert vessel is not None
     return DaemonConfig(path, vessel, mission, rate, compass, positioning, rc, actuators,
                         failsafe, prior_std, learning_rate, state_dir, log_dir, health_period,
-                        limits, mavlink, zenoh, foxglove)
+                        limits, mavlink, zenoh, foxglove, quadrature)
 
 
 def load_config(path: str | Path) -> DaemonConfig:

@@ -60,7 +60,7 @@ log = logging.getLogger(__name__)
 
 PATH_POINTS = 60
 QUADRATURE_ORDER = 2
-"""Gauss-Hermite points per free parameter (the thesis's 5.5 uses second order)."""
+"""Gauss-Hermite points per free parameter by default (the thesis's 5.5 uses second order)."""
 PLAN_BUDGET_SHARE = 0.5
 """Share of the plan timeout the search may take before it returns its best plan so far:
 the rest is for the prediction of the plan found and the way back."""
@@ -263,12 +263,15 @@ class PlannerService:
 
     def __init__(self, bus: Bus, base: Scenario | None, vessel: VesselModel,
                  timeout_s: float = 60.0, params: ParameterStore | None = None,
-                 free: dict[str, float] | None = None, learning_rate_hz: float = 1.0) -> None:
+                 free: dict[str, float] | None = None, learning_rate_hz: float = 1.0,
+                 quadrature: int = QUADRATURE_ORDER) -> None:
         """``free``: the config's ``[learning]`` parameters with their a priori sds, planned
-        with the learned model's uncertainty (``learned_uncertainty``)."""
+        with the learned model's uncertainty (``learned_uncertainty``) by ``quadrature``
+        points per parameter (0: as if known)."""
         self.bus, self.base, self.vessel, self.timeout_s = bus, base, vessel, timeout_s
         self.params = params
-        self.free, self.learning_rate_hz = dict(free or {}), learning_rate_hz
+        self.free = dict(free or {}) if quadrature > 0 else {}
+        self.learning_rate_hz, self.quadrature = learning_rate_hz, quadrature
         self.worker: PlanWorker | None = None
         self._readiness(PlannerReadiness(False))  # before any task runs: AUTO waits
 
@@ -336,7 +339,7 @@ class PlannerService:
         assert base is not None
         scenario = mission_scenario(base, mission.value, model)
         uncertainty = learned_uncertainty(None if model_msg is None else model_msg.value,
-                                          self.free, QUADRATURE_ORDER, self.learning_rate_hz)
+                                          self.free, self.quadrature, self.learning_rate_hz)
         return PlanJob(request.request_id, scenario, np.array(request.start, dtype=float), cw,
                        mission.value.goal_tolerance, uncertainty=uncertainty)
 

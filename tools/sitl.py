@@ -236,7 +236,8 @@ def sitl_config(world: SitlWorld, scenario_path: Path, out: Path, *,
     """Write the daemon's configuration for ``world`` into its work directory; its MAVLink
     and zenoh links talk on loopback at ``world.telemetry`` (signed with the key file's
     key if one is given). ``prior_std``: the ``[learning]`` free parameters and their a
-    priori sds (default DEFAULT_PRIOR_STD)."""
+    priori sds (default DEFAULT_PRIOR_STD); only when they are given does the planner plan
+    with their uncertainty (``[learning] quadrature``)."""
     signing = ("" if signing_key_file is None
                else f'signing_key_file = "{Path(signing_key_file).resolve()}"')
     a, b = world.baseline.positions
@@ -268,6 +269,7 @@ sysfs_root = "{world.workdir / 'pwm'}"
 
 [learning]
 prior_std = {{ {prior} }}
+quadrature = {0 if prior_std is None else 2}
 
 [paths]
 state_dir = "{out / 'state'}"

@@ -61,3 +61,19 @@ def test_the_worker_plans_with_the_uncertainty_and_the_message_says_it():
     assert uncertainty_text(message) == "; uncertain b3 sd 0.05 -> 0.024, Phit known-model 3.1%"
     assert decode(PlanMessage, encode(message)) == message  # zenoh's `plan`, the MCAP log
     assert uncertainty_text(PlanMessage(0, "eccbaw", "{}", 30.0, 0.05, 31.0)) == ""
+
+
+def test_the_config_says_how_many_points_and_a_bad_count_is_one_line(tmp_path):
+    from daemon.config import ConfigError, load_config
+
+    example = (ROOT / "examples" / "usv.toml").read_text()
+    assert load_config(ROOT / "examples" / "usv.toml").quadrature == 2
+    bad = tmp_path / "usv.toml"
+    bad.write_text(example.replace("quadrature = 2", "quadrature = 9"))
+    try:
+        load_config(bad)
+    except ConfigError as exc:
+        lines = [line for line in str(exc).splitlines() if "quadrature" in line]
+        assert len(lines) == 1 and "0..8" in lines[0]
+    else:
+        raise AssertionError("quadrature = 9 was accepted")
