@@ -17,6 +17,11 @@ the search too, since a longer plan may end surer; P_goal <= 1 keeps every f a l
 Children are evaluated lazily, when they reach the front of the queue (``plan``); the
 per-trim dynamics and their propagator caches are built once per planning call
 (``_Search``). The time-only mode uses g = T and skips the prediction.
+
+With ``PlanningProblem.uncertainty`` (free parameters and their prior covariance) the search
+is Algorithm 11's: a node's Phit is the Gauss-Hermite expectation over the parameters, with
+the learning the plan predicts (``algorithms.model_uncertainty``; ``_Search.uncertain_child``);
+the heuristic and the bounds are unchanged, since that Phit too only grows along a plan.
 """
 
 from __future__ import annotations
@@ -709,6 +714,28 @@ def _result(search: _Search, nodes: list[_Node], i: int, iterations: int,
         p_goal=p_goal,
         **uncertain,
     )
+
+
+def plan_risk_of(problem: PlanningProblem, chosen: Plan) -> PlanRisk:
+    """The model-uncertainty risk of any plan of ``problem`` (which must have an
+    ``uncertainty``) as the integrated planner scores it: per-point statistics, Phit and the
+    predicted sd of the free parameters (``model_uncertainty.plan_risk``)."""
+    if problem.uncertainty is None:
+        raise ValueError("plan_risk_of needs a problem with free parameters (uncertainty)")
+    search = _Search(problem, False)
+    controllers, dynamics = [], []
+    for m in chosen.maneuvers:  # the search's own, unless the plan flies another trim
+        ctrl = search.controllers.get(m.letter)
+        if ctrl is not None and np.array_equal(ctrl.nu_r, m.nu_r):
+            controllers.append(ctrl)
+            dynamics.append(search.dyn[m.letter])
+            continue
+        ctrl = design_controller(problem.vessel, m.nu_r, m.position_feedback)
+        controllers.append(ctrl)
+        dynamics.append(maneuver_dynamics(problem.vessel, ctrl, problem.vessel.W_nu))
+    return plan_risk(chosen, search.risk, search.obstacles, problem.footprint,
+                     dt_obs=search.dt_obs, controllers=tuple(controllers),
+                     dynamics=tuple(dynamics))
 
 
 def warm_up(uncertainty: bool = False) -> float:
