@@ -62,7 +62,7 @@ def main(runs: int, names: list[str], ideal: bool) -> None:
         free, P0 = prior_of({"b3": sd})
         obstacles = ObstacleMap(sc.obstacles)
         problem = PlanningProblem.from_scenario(sc)
-        risk = integrated_risk(p, sc.vessel, free, P0, 1.0, obstacles, problem.footprint)
+        risk = integrated_risk(sc, p, free, P0, 1.0)
         mc = integrated_runs(p, sc.vessel, a_priori(sc.vessel.beta, P0, free), obstacles,
                              problem.footprint, runs=runs, rate_hz=1.0, seed=7)
         lo, hi = mc.interval()

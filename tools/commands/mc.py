@@ -10,14 +10,15 @@ import argparse
 
 import numpy as np
 
-from algorithms.collision import forward_sample_time, plan_collision_probability
-from algorithms.error_stats import ManeuverDynamics, maneuver_dynamics, plan_controllers, predict
+from algorithms.collision import plan_collision_probability
+from algorithms.error_stats import plan_controllers, predict
 from algorithms.learning import a_priori
 from algorithms.maneuvers import Plan
-from algorithms.model import PARAM_INDEX, PARAM_NAMES, VesselModel
-from algorithms.model_uncertainty import ModelUncertainty, PlanRisk, plan_risk, risk_model
+from algorithms.model import PARAM_INDEX, PARAM_NAMES
+from algorithms.model_uncertainty import ModelUncertainty, PlanRisk
 from algorithms.obstacles import Footprint, ObstacleMap
 from algorithms.plan_io import format_plan, format_probability, plan_to_json
+from algorithms.planner import PlanningProblem, plan_risk_of
 from algorithms.scenario import Scenario
 from daemon.errors import UserError
 from sim.convergence_runs import MeasuredConvergence, measure_convergence, sample_points
@@ -73,7 +74,7 @@ def integrated_monte_carlo(args: argparse.Namespace, scenario: Scenario, plan: P
     prior = a_priori(vessel.beta, P0, free)
     obstacles, footprint = ObstacleMap(scenario.obstacles), Footprint()
     p_known = plan_collision_probability(plan, vessel, obstacles, footprint)
-    risk = integrated_risk(plan, vessel, free, P0, args.rate, obstacles, footprint)
+    risk = integrated_risk(scenario, plan, free, P0, args.rate)
     drawn = ", ".join(f"{n} ~ N({vessel.param(n):.4g}, {sd:.3g}^2)" for n, sd in prior_sd.items())
     print(f"plan {format_plan(plan)}: {args.runs} runs, true {drawn} per run, the learner "
           f"updating the controllers after every maneuver (data at {args.rate:g} Hz)")
@@ -112,21 +113,14 @@ def integrated_monte_carlo(args: argparse.Namespace, scenario: Scenario, plan: P
     return 0
 
 
-def integrated_risk(plan: Plan, vessel: VesselModel, free: np.ndarray, P0: np.ndarray,
-                    rate_hz: float, obstacles: ObstacleMap, footprint: Footprint) -> PlanRisk:
-    """The plan's Phit with model uncertainty (Algorithm 11: second-order quadrature over
-    the free parameters, the learning the plan predicts at ``rate_hz``), its controllers
-    designed on the estimate and Algorithm 7's gates at the spacing of
-    ``plan_collision_probability``."""
+def integrated_risk(scenario: Scenario, plan: Plan, free: np.ndarray, P0: np.ndarray,
+                    rate_hz: float) -> PlanRisk:
+    """The plan's Phit with model uncertainty as the integrated planner scores it
+    (``planner.plan_risk_of``: second-order quadrature over the free parameters, the
+    learning the plan predicts at ``rate_hz``)."""
     names = tuple(n for n in PARAM_NAMES if free[PARAM_INDEX[n]])
     uncertainty = ModelUncertainty(names, P0[np.ix_(free, free)], 2, rate_hz)
-    controllers = plan_controllers(vessel, plan)
-    dyns: dict[int, ManeuverDynamics] = {}
-    dynamics = tuple(dyns.setdefault(id(c), maneuver_dynamics(vessel, c, vessel.W_nu))
-                     for c in controllers)
-    dt_obs = forward_sample_time(vessel, max(abs(m.nu_r[0]) for m in plan.maneuvers))
-    return plan_risk(plan, risk_model(vessel, uncertainty), obstacles, footprint,
-                     dt_obs=dt_obs, controllers=controllers, dynamics=dynamics)
+    return plan_risk_of(PlanningProblem.from_scenario(scenario, uncertainty=uncertainty), plan)
 
 
 def learning_monte_carlo(args: argparse.Namespace, scenario: Scenario, plan: Plan) -> int:
