@@ -195,6 +195,9 @@ PriorStd = msgspec.defstruct(
 
 class LearningSection(_Section):
     rate_hz: Annotated[float, _in(0.0, 10.0, open_low=True)] = 1.0
+    quadrature: Annotated[int, Meta(ge=0, le=8)] = 2
+    """Gauss-Hermite points per free parameter the planner integrates the learned
+    uncertainty over (Algorithm 11); 0 plans as if the model were known."""
     prior_std: PriorStd = PriorStd()  # type: ignore[valid-type]
 
 
@@ -289,6 +292,7 @@ class DaemonConfig:
     learning = property(lambda self: self.file.learning)
     control_rate_hz = property(lambda self: self.file.control.rate_hz)
     learning_rate_hz = property(lambda self: self.file.learning.rate_hz)
+    quadrature = property(lambda self: self.file.learning.quadrature)
     health_period_s = property(lambda self: self.file.health_period_s)
     state_dir = property(lambda self: _resolve(self.path.parent, self.file.paths.state_dir))
     log_dir = property(lambda self: _resolve(self.path.parent, self.file.paths.log_dir))
