@@ -56,6 +56,6 @@ def test_usv_mc_shows_a_bar_on_a_terminal_and_nothing_extra_in_a_pipe():
 def test_the_planner_warm_up_and_usv_learn_show_progress_on_a_terminal():
     shown = on_a_terminal("plan", ECCBAW)
     assert "loading the planner's compiled kernels (the first run compiles them" in shown
-    assert "plan ecw(" in shown
+    assert "plan ec" in shown and "predicted Phit" in shown  # whatever the plan
     shown = on_a_terminal("learn", ECCBAW, "--plan", "eccbaw", "--missions", "1")
     assert "missions flown:" in shown and "Mission Motion plan" in shown, shown

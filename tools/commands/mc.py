@@ -203,14 +203,14 @@ def run(args: argparse.Namespace) -> int:
             f" worst |mean gap|/sd {a.worst_mean_gap:5.2f} at {a.at_time_mean:5.1f} s"
             f" ({a.samples} samples, {a.excluded} near switches left out)"
         )
+        if name == "along":
+            print(ALONG_NOTE)
         if a.at_switches:
             unit, scale = ("deg", np.degrees(1.0)) if name == "heading" else ("mm", 1e3)
             print(f"         held at zero by the termination criterion at {a.at_switches} "
                   f"switches (the plan's end among them): Monte Carlo sd there up to "
                   f"{scale * a.switch_sd_mc:.2f} {unit} (one plant step past the "
                   f"criterion, more where a run was past the end when it armed)")
-        if name == "along":
-            print(ALONG_NOTE)
     if args.json:
         write_json(args.json, {
             "scenario": scenario.name,
