@@ -76,8 +76,10 @@ MAX_ITERATIONS = 2000
 """Default search budget (expansions); when it is spent the search returns the best plan
 so far with its bound, as a ``Termination`` does. Algorithm 8's search (time-only f)
 needs about 1,000 on islands_narrow_gap, as its heuristic cannot see the gap's risk."""
-SUBOPTIMALITY = 0.01
-"""The default share a plan's cost may exceed the least by (``PlanningProblem``)."""
+SUBOPTIMALITY = 0.0
+"""The default share a plan's cost may exceed the least estimate by (``PlanningProblem``):
+0 keeps every scenario's plan; 0.01 (the random-map runs of the README) stops sooner but
+picks 0.25-0.36% costlier plans on eccbaw and islands_current."""
 MAX_MEAN_HEADING = 0.5
 """Predicted mean heading error (rad) beyond which a branch is outside the model's domain."""
 CHECK_STEP_S = 0.25
