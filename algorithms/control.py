@@ -16,11 +16,15 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.linalg import solve_continuous_are
 
 from algorithms.model import VesselModel
+
+if TYPE_CHECKING:
+    from algorithms.maneuvers import Plan
 
 
 class ControlError(ValueError):
@@ -132,6 +136,28 @@ def stability_check(nu_refs: dict[str, np.ndarray]) -> Callable[[VesselModel], s
         return None
 
     return check
+
+
+def plan_controllers(model: VesselModel, plan: Plan) -> tuple[Controller, ...]:
+    """One LQR controller per maneuver, designed once per distinct (letter, nu_r).
+
+    Raises ControlError when a maneuver's closed loop around ``model`` is not stable.
+    """
+    cache: dict[tuple, Controller] = {}
+    out = []
+    for m in plan.maneuvers:
+        key = (m.letter, *np.round(m.nu_r, 12))
+        if key not in cache:
+            ctrl = design_controller(model, m.nu_r, m.position_feedback)
+            margin = closed_loop_margin(model, ctrl)
+            if not margin < 0.0:
+                raise ControlError(
+                    f"closed loop of maneuver '{m.letter}' is unstable "
+                    f"(pole real part {margin:.3g})"
+                )
+            cache[key] = ctrl
+        out.append(cache[key])
+    return tuple(out)
 
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray:

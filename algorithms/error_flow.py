@@ -19,8 +19,8 @@ import math
 import numpy as np
 from numba import njit
 
+from algorithms.approaches import displacement
 from algorithms.execution import ARM_WINDOW_S, TIMEOUT_S
-from algorithms.maneuvers import displacement
 from algorithms.small_linalg import matmul, matvec, sandwich
 
 ALONG, CROSS, HEADING = 3, 4, 5

@@ -27,12 +27,10 @@ import numpy as np
 from scipy.linalg import expm, solve_continuous_lyapunov
 
 from algorithms.control import (
-    ControlError,
     Controller,
     b_inv,
-    closed_loop_margin,
     closed_loop_matrix,
-    design_controller,
+    plan_controllers,
 )
 from algorithms.error_flow import jacobian, remainder, switch
 from algorithms.error_flow import reference_pose as flow_reference_pose
@@ -144,28 +142,6 @@ def maneuver_dynamics(model: VesselModel, ctrl: Controller, W_nu: np.ndarray) ->
     W = np.zeros((6, 6))
     W[:3, :3] = W_nu
     return ManeuverDynamics(A0, d, S1T, W)
-
-
-def plan_controllers(model: VesselModel, plan: Plan) -> tuple[Controller, ...]:
-    """One LQR controller per maneuver, designed once per distinct (letter, nu_r).
-
-    Raises ControlError when a maneuver's closed loop around ``model`` is not stable.
-    """
-    cache: dict[tuple, Controller] = {}
-    out = []
-    for m in plan.maneuvers:
-        key = (m.letter, *np.round(m.nu_r, 12))
-        if key not in cache:
-            ctrl = design_controller(model, m.nu_r, m.position_feedback)
-            margin = closed_loop_margin(model, ctrl)
-            if not margin < 0.0:
-                raise ControlError(
-                    f"closed loop of maneuver '{m.letter}' is unstable "
-                    f"(pole real part {margin:.3g})"
-                )
-            cache[key] = ctrl
-        out.append(cache[key])
-    return tuple(out)
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ import numpy as np
 from numba import njit
 from shapely.geometry import Polygon
 
+from algorithms.approaches import Approach, approaches, displacement
 from algorithms.collision import leg_with_gates, optimal_sample_time, plan_collision_probability
 from algorithms.control import Controller, design_controller
 from algorithms.error_stats import (
@@ -49,12 +50,9 @@ from algorithms.hull_geometry import hull_touches
 from algorithms.maneuvers import (
     POSITION_FEEDBACK,
     TRIM_GRID,
-    Approach,
     Maneuver,
     Plan,
     PlanError,
-    approaches,
-    displacement,
     trim_library,
 )
 from algorithms.model import VesselModel

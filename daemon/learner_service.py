@@ -23,8 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from algorithms.control import Controller, stability_check
-from algorithms.error_stats import plan_controllers
+from algorithms.control import Controller, plan_controllers, stability_check
 from algorithms.learning import (
     Learner,
     LearningData,

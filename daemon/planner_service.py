@@ -32,8 +32,7 @@ from typing import Any
 import numpy as np
 from shapely.geometry import Polygon
 
-from algorithms import planner
-from algorithms.error_stats import CROSS, plan_controllers
+from algorithms.control import plan_controllers
 from algorithms.maneuvers import Plan
 from algorithms.model import ModelError, VesselModel
 from algorithms.plan_io import format_plan, format_probability, plan_to_json
@@ -102,6 +101,9 @@ class PlanOutcome:
 
 def compute_plan(job: PlanJob) -> PlanOutcome:
     """Solve one job (runs in the worker process)."""
+    from algorithms import planner  # numba's compiled kernels: in the worker only (memory)
+    from algorithms.error_stats import CROSS
+
     try:
         problem = planner.PlanningProblem.from_scenario(job.scenario, start=job.start,
                                                         start_letter="e", cw=job.cw,
@@ -124,8 +126,10 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
 
 def _serve(conn: Connection) -> None:
     """The worker's loop: a job in, an outcome out, until the daemon closes the pipe."""
+    from algorithms.planner import warm_up  # the worker's process alone loads numba
+
     with contextlib.suppress(EOFError, KeyboardInterrupt):
-        conn.send(planner.warm_up())  # the seconds it took: the worker is ready
+        conn.send(warm_up())  # the seconds it took: the worker is ready
         while True:
             conn.send(compute_plan(conn.recv()))
 

@@ -21,13 +21,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from algorithms.model import PARAM_NAMES, ControlWeights, VesselModel
 from algorithms.scenario import Scenario
-from daemon.config import DaemonConfig
 from daemon.parameters import ParameterStore
+
+if TYPE_CHECKING:  # the workers import this module: not the config's links (memory)
+    from daemon.config import DaemonConfig
 
 LQR = tuple(f"LQR_{group}{k}" for group, n in (("QP", 6), ("QV", 3), ("R", 2))
             for k in range(1, n + 1))

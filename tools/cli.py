@@ -19,22 +19,25 @@ from daemon.errors import USER_ERRORS
 from tools import commands
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every registered subcommand."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser with every registered subcommand, or with ``command`` alone when
+    that names one: its module alone is imported (``usv daemon`` then never loads the
+    planner's numba, the plots or the plant, about 120 MB of the boat's memory)."""
     parser = argparse.ArgumentParser(
         prog="usv", description="Autonomous surface vessel: plan, learn and drive."
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
-        if info.name.startswith("_"):
-            continue
-        importlib.import_module(f"tools.commands.{info.name}").register(sub)
+    names = sorted(m.name for m in pkgutil.iter_modules(commands.__path__)
+                   if not m.name.startswith("_"))
+    for name in [command] if command in names else names:
+        importlib.import_module(f"tools.commands.{name}").register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `usv` console script."""
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(argv[0] if argv else None).parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except USER_ERRORS as exc:

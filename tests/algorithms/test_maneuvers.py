@@ -9,11 +9,11 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
+from algorithms.approaches import approaches
 from algorithms.maneuvers import (
     PlanError,
     PlanItem,
     align_time,
-    approaches,
     build_plan,
     compose,
     motion_group,
