@@ -16,11 +16,19 @@ The open chunk is closed and handed to the OS every ``flush_period_s`` (0.5 s), 
 -9 loses at most that; such a file has no footer and is read with
 ``NonSeekingReader(f).iter_messages(log_time_order=False)`` up to its last complete chunk.
 Cancelling ``run()`` (SIGTERM) finishes the file with its summary and index.
+
+Disk use: a file that grows past ``file_max_bytes`` is finished ("rotated") and the next
+one of the same kind opened; as each file opens, the vehicle's oldest finished files are
+deleted until they and a full open file take at most ``budget_bytes`` (a file may pass its
+limit by what arrives in one flush period). A write that
+fails (the disk full, the card gone) stops the recording with a CRITICAL event; the
+vehicle goes on without its log.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import os
@@ -35,7 +43,7 @@ from mcap.writer import CompressionType, Writer
 from daemon.bus import Bus, Clock, Stamped
 from daemon.foxglove_view import FoxgloveView
 from daemon.mavlink_streams import Origin
-from daemon.messages import TOPICS, Mode, ModeState
+from daemon.messages import TOPICS, Event, Mode, ModeState, Severity
 from daemon.schemas import encode, schema, schema_name
 
 log = logging.getLogger(__name__)
@@ -71,6 +79,10 @@ class RecorderConfig:
     chunk_size: int = 256 * 1024
     origin: Origin | None = None
     """The world frame's latitude and longitude: with it, LocationFix and GeoJSON too."""
+    file_max_bytes: int = 32 * 2**20
+    """A file this long is finished and the recording goes on in a new one."""
+    budget_bytes: int = 1024 * 2**20
+    """The most the vehicle's files in ``log_dir`` may take: the oldest are deleted first."""
 
 
 class _Segment:
@@ -116,8 +128,11 @@ class _Segment:
         self.writer.add_message(channel, log_time_ns, message.encode(), publish_time_ns)
         self.messages += 1
 
-    def flush(self) -> None:
+    def flush(self) -> int:
+        """Hand what is written to the OS; the file's length."""
         self.writer.flush()
+        self._file.flush()
+        return self._file.tell()
 
     def finish(self, reason: str) -> None:
         self.writer.add_metadata("usv.end", {"reason": reason})
@@ -125,6 +140,11 @@ class _Segment:
         self._file.flush()
         os.fsync(self._file.fileno())
         self._file.close()
+
+    def abandon(self) -> None:
+        """Close the file as it is, after a write failed (no footer: read as recovered)."""
+        with contextlib.suppress(OSError):
+            self._file.close()
 
 
 class Recorder:
@@ -138,6 +158,8 @@ class Recorder:
         self._index = 0
         self._view = FoxgloveView(config.origin)
         self._wall = WallTime(bus.clock)
+        self.stopped: str | None = None
+        """Why the recording stopped (a write failed), or None while it records."""
 
     @property
     def path(self) -> Path | None:
@@ -156,6 +178,28 @@ class Recorder:
             if topic.name in TOPICS and topic.latest is not None:
                 self._write(topic.name, topic.latest, opened_ns)
         log.info("recording %s", path)
+        self._keep_to_budget()
+
+    def _keep_to_budget(self) -> None:
+        """Delete the vehicle's oldest finished files until they and a full open file fit
+        the budget. Oldest: earlier runs' files by modification time, then this run's in
+        the order written (a step of the wall clock cannot make a new file look old)."""
+        ours = {path: k for k, path in enumerate(self.files)}
+        files = []
+        for path in self.config.log_dir.glob(f"{self.config.vehicle_id}-*.mcap"):
+            with contextlib.suppress(FileNotFoundError):  # deleted meanwhile
+                if path != self.path:
+                    st = path.stat()
+                    age = (1, ours[path]) if path in ours else (0, st.st_mtime_ns)
+                    files.append((age, st.st_size, path))
+        total = sum(size for _, size, _ in files) + self.config.file_max_bytes
+        for _, size, old in sorted(files):
+            if total <= self.config.budget_bytes:
+                break
+            old.unlink(missing_ok=True)
+            total -= size
+            log.info("deleted %s: the vehicle's logs may take %d MB", old.name,
+                     self.config.budget_bytes // 2**20)
 
     def _close(self, reason: str) -> None:
         if self._segment is not None:
@@ -169,6 +213,26 @@ class Recorder:
             self._segment.write_standard(topic, message, log_time_ns, stamped.t_ns)
 
     def _record(self, name: str, stamped: Stamped[Any]) -> None:
+        if self.stopped is not None:
+            return
+        try:
+            self._record_or_raise(name, stamped)
+        except OSError as exc:
+            self._stop(exc)
+
+    def _stop(self, exc: OSError) -> None:
+        """A write failed: stop recording, say so once, keep everything else running."""
+        where = self.path
+        if self._segment is not None:
+            self._segment.abandon()
+            self._segment = None
+        self.stopped = f"{exc.strerror or exc} writing {where or self.config.log_dir}"
+        log.critical("flight log stopped: %s", self.stopped)
+        self.bus["events"].publish(Event(self.bus.clock.now_ns(), Severity.CRITICAL, "recorder",
+                                         f"flight log stopped: {self.stopped}; "
+                                         "control goes on without it"))
+
+    def _record_or_raise(self, name: str, stamped: Stamped[Any]) -> None:
         if name == "mode":
             mode: ModeState = stamped.value
             in_mission = mode.mode is Mode.AUTO and mode.armed
@@ -184,9 +248,12 @@ class Recorder:
 
     async def run(self) -> None:
         """Record until cancelled; the open file is finished on every exit path."""
-        self.config.log_dir.mkdir(parents=True, exist_ok=True)
         subs = {name: self.bus.topic(name, cls).subscribe(1024) for name, cls in TOPICS.items()}
-        self._open("idle")
+        try:
+            self.config.log_dir.mkdir(parents=True, exist_ok=True)
+            self._open("idle")
+        except OSError as exc:
+            self._stop(exc)
         try:
             async with asyncio.TaskGroup() as tg:
                 for name, sub in subs.items():
@@ -195,7 +262,10 @@ class Recorder:
         finally:
             for sub in subs.values():
                 sub.close()
-            self._close("recorder stopped")
+            try:
+                self._close("recorder stopped")
+            except OSError as exc:
+                self._stop(exc)
 
     async def _drain(self, name: str, sub: Any) -> None:
         while True:
@@ -204,5 +274,12 @@ class Recorder:
     async def _flusher(self) -> None:
         while True:
             await asyncio.sleep(self.config.flush_period_s)
-            if self._segment is not None:
-                self._segment.flush()
+            if self._segment is None:
+                continue
+            try:
+                if self._segment.flush() > self.config.file_max_bytes:
+                    kind = self._segment.kind
+                    self._close("rotated: file size limit")
+                    self._open(kind)
+            except OSError as exc:
+                self._stop(exc)

@@ -12,12 +12,14 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from foxglove_log import read_checked
 from mcap.exceptions import EndOfFile, McapError
 from mcap.reader import NonSeekingReader, make_reader
 from telemetry_boat import Boat
 
+import daemon.recorder
 from daemon.app import declare_topics
 from daemon.bus import Bus
 from daemon.foxglove_view import STANDARD_TOPICS
@@ -219,3 +221,78 @@ async def test_summary_gives_each_mission_its_own_outcome_after_a_kill(tmp_path,
     assert "(recovered: no footer)" in out[1]  # the header line of the killed file
     assert out[2].startswith("ended without an outcome (log recovered)\n")
     assert out[3].startswith("recorder stopped")
+
+
+async def _record_states(recorder: Recorder, bus: Bus, seconds: float) -> asyncio.Task:
+    """Run ``recorder`` while 20 states a second (with a 2 kB covariance-like payload each,
+    so files fill quickly) are published; the recorder's task, still running."""
+    task = asyncio.create_task(recorder.run())
+    for _ in range(round(seconds / 0.01)):
+        pose = tuple(float(x) for x in np.random.default_rng().normal(size=3))
+        bus["state"].publish(VehicleState(bus.clock.now_ns(), pose, (0.0, 0.0, 0.0),
+                                          tuple(np.random.default_rng().normal(size=36))))
+        await asyncio.sleep(0.01)
+    return task
+
+
+@pytest.mark.asyncio
+async def test_files_rotate_and_the_oldest_go_to_keep_the_budget(tmp_path) -> None:
+    bus = Bus()
+    declare_topics(bus)
+    log_dir = tmp_path / "logs"
+    log_dir.mkdir()
+    other = log_dir / "usv8-20000101T000000Z-1-idle.mcap"  # another vehicle's: not ours to delete
+    other.write_bytes(b"x" * 50_000)
+    earlier = log_dir / "usv9-20000101T000000Z-7-idle.mcap"  # an earlier run's: deleted first
+    earlier.write_bytes(b"x" * 10_000)
+    config = RecorderConfig(log_dir, "usv9", flush_period_s=0.05, chunk_size=4096,
+                            file_max_bytes=20_000, budget_bytes=100_000)
+    recorder = Recorder(bus, config)
+    keep_to_budget = recorder._keep_to_budget
+
+    def after_a_clock_step() -> None:  # the file just finished looks a day old
+        if len(recorder.files) > 1:
+            os.utime(recorder.files[-2], (0, 0))
+        keep_to_budget()
+
+    recorder._keep_to_budget = after_a_clock_step
+    task = await _record_states(recorder, bus, 3.0)
+    task.cancel()
+    await asyncio.gather(task, return_exceptions=True)
+    kept = [f for f in recorder.files if f.exists()]
+    assert len(recorder.files) >= 6  # rotated several times
+    assert set(log_dir.glob("usv9-*.mcap")) == set(kept)
+    assert 0 < len(kept) < len(recorder.files)
+    assert kept == recorder.files[-len(kept):]  # the oldest went first
+    assert sum(f.stat().st_size for f in kept) <= 1.1 * config.budget_bytes  # + one flush
+    assert other.exists() and not earlier.exists()
+    for path in kept[:-1]:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+            assert metadata["usv.end"] == {"reason": "rotated: file size limit"}
+            assert reader.get_summary().statistics.message_count > 0
+            assert metadata["usv"]["kind"] == "idle"
+
+
+@pytest.mark.asyncio
+async def test_a_full_disk_stops_the_log_with_one_critical_event(tmp_path, monkeypatch) -> None:
+    """Files opened on /dev/full: the kernel's ENOSPC on the first flush."""
+    def full_disk(path: Path, mode: str):
+        return open("/dev/full", mode)
+
+    monkeypatch.setattr(daemon.recorder, "open", full_disk, raising=False)
+    bus = Bus()
+    declare_topics(bus)
+    events = bus["events"].subscribe(64)
+    recorder = Recorder(bus, RecorderConfig(tmp_path, "usv9", flush_period_s=0.05))
+    task = await _record_states(recorder, bus, 1.0)
+    assert not task.done()  # the recorder still drains the bus, and nothing raised
+    task.cancel()
+    await asyncio.gather(task, return_exceptions=True)
+    texts = []
+    while (item := events.get_nowait()) is not None:
+        texts.append((item.value.severity, item.value.text))
+    assert texts == [(Severity.CRITICAL, "flight log stopped: No space left on device writing "
+                      f"{recorder.files[0]}; control goes on without it")]
+    assert recorder.stopped is not None and len(recorder.files) == 1
