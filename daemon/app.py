@@ -159,8 +159,10 @@ async def run_daemon(config: DaemonConfig, bus: Bus | None = None,
             loop.add_signal_handler(sig, stop.set)
     config.state_dir.mkdir(parents=True, exist_ok=True)
     vehicle_id = config.zenoh.vehicle_id if config.zenoh is not None else RecorderConfig.vehicle_id
-    recorder = Recorder(bus, RecorderConfig(config.log_dir, vehicle_id=vehicle_id,
-                                            origin=config.origin))
+    recorder = Recorder(bus, RecorderConfig(
+        config.log_dir, vehicle_id=vehicle_id, origin=config.origin,
+        file_max_bytes=round(config.log_file_mb * 2**20),
+        budget_bytes=round(config.log_budget_mb * 2**20)))
     params = ParameterStore(config.state_dir, config_defaults(config))
     learner = LearnerService(bus, config.vessel, config.prior_std, config.state_dir, params)
     if config.mission is not None:

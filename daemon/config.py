@@ -126,6 +126,10 @@ class DaemonConfig:
     """The zenoh link, or None when ``[zenoh] enabled = false``."""
     foxglove: FoxgloveConfig | None = None
     """The Foxglove live view, or None when ``[foxglove] enabled = false``."""
+    log_file_mb: float = 32.0
+    """A flight log file this long is finished and the next one started."""
+    log_budget_mb: float = 1024.0
+    """The most the flight logs may take in ``log_dir``: the oldest files are deleted."""
 
     @property
     def origin(self) -> Origin | None:
@@ -484,6 +488,11 @@ def config_from_dict(data: dict, path: Path) -> DaemonConfig:
     paths = top.table("paths")
     state_dir = _resolve(base, paths.string("state_dir", "/var/lib/usv"))
     log_dir = _resolve(base, paths.string("log_dir", "/var/log/usv"))
+    log_file_mb = paths.number("log_file_mb", 32.0, 0.0, lo_open=True)
+    log_budget_mb = paths.number("log_budget_mb", 1024.0, 0.0, lo_open=True)
+    if log_budget_mb < log_file_mb:
+        problems.append(f"{where}: paths.log_budget_mb = {log_budget_mb:g} (expected at least "
+                        f"paths.log_file_mb = {log_file_mb:g})")
     paths.finish()
     health_period = top.number("health_period_s", 1.0, 0.1, 60.0)
     m = top.table("mavlink")
@@ -501,7 +510,7 @@ def config_from_dict(data: dict, path: Path) -> DaemonConfig:
     assert vessel is not None
     return DaemonConfig(path, vessel, mission, rate, compass, positioning, rc, actuators,
                         failsafe, prior_std, learning_rate, state_dir, log_dir, health_period,
-                        limits, mavlink, zenoh, foxglove)
+                        limits, mavlink, zenoh, foxglove, log_file_mb, log_budget_mb)
 
 
 def load_config(path: str | Path) -> DaemonConfig:

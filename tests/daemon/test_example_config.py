@@ -18,17 +18,21 @@ def test_example_config_validates_with_its_documented_values():
     assert cfg.actuators.backend == "sysfs" and cfg.failsafe.actions["rc_lost"] == "hold"
     assert cfg.prior_std == {"b3": 0.01}
     assert cfg.state_dir == Path("/var/lib/usv")
+    assert (cfg.log_file_mb, cfg.log_budget_mb) == (32.0, 1024.0)
 
 
 def test_every_problem_is_reported_at_once(tmp_path):
     text = EXAMPLE.read_text().replace('rate_hz = 10.0', 'rate_hz = 500.0').replace(
-        'protocol = "sbus"', 'protocol = "pwm"').replace('stale_s = 1.0', 'stale_s = -1')
+        'protocol = "sbus"', 'protocol = "pwm"').replace('stale_s = 1.0', 'stale_s = -1').replace(
+        'log_budget_mb = 1024', 'log_budget_mb = 16')
     path = tmp_path / "usv.toml"
     path.write_text(text)
     with pytest.raises(ConfigError) as info:
         load_config(path)
     lines = str(info.value).splitlines()
-    assert len(lines) == 3
+    assert len(lines) == 4
+    assert any("paths.log_budget_mb = 16 (expected at least paths.log_file_mb = 32)" in line
+               for line in lines)
     assert any("control.rate_hz = 500" in line for line in lines)
     assert any("rc.protocol" in line and "pwm" in line for line in lines)
     assert any("compass.stale_s" in line for line in lines)
