@@ -11,6 +11,7 @@ import asyncio
 import contextlib
 import errno
 import select
+import termios
 
 import serial
 
@@ -140,15 +141,26 @@ class SerialLink:
 
     def _try_open(self) -> None:
         loop = asyncio.get_running_loop()
+        ser = None
         try:
-            self._serial = serial.Serial(self.port, timeout=0, write_timeout=0, **self._settings)
-        except (serial.SerialException, OSError, ValueError) as exc:
+            # opened at a standard rate, then set to the configured one: pyserial re-applies
+            # a tty's current speed when it opens it, and a custom one left by the last
+            # opener (SBUS's 100 kBd) is then refused with EINVAL, so a restarted daemon
+            # could never open its RC receiver again
+            ser = serial.Serial(self.port, timeout=0, write_timeout=0,
+                                **{**self._settings, "baudrate": 9600})
+            ser.baudrate = self._settings["baudrate"]
+        except (serial.SerialException, OSError, ValueError, termios.error) as exc:
+            if ser is not None:
+                with contextlib.suppress(serial.SerialException, OSError, termios.error):
+                    ser.close()
             self.health.connected = False
             self.health.state = "disconnected"
             self.health.last_error = f"{self.port}: {open_failure(exc)}"
             self._next_attempt = loop.time() + self._backoff_s
             self._backoff_s = min(2 * self._backoff_s, self._backoff_max_s)
             return
+        self._serial = ser
         self._backoff_s = self._backoff_initial_s
         self.health.connected = True
         self.health.state = "starting"

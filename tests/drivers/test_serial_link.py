@@ -135,3 +135,20 @@ async def test_driver_state_is_not_overwritten_by_data(tmp_path) -> None:
 def test_bad_backoff_is_refused() -> None:
     with pytest.raises(ValueError, match="backoff"):
         SerialLink("/dev/null", 9600, health=DriverHealth("x"), backoff_initial_s=0)
+
+
+@pytest.mark.asyncio
+async def test_a_custom_rate_port_opens_again_after_its_last_opener(tmp_path) -> None:
+    """SBUS's 100 kBd: a daemon restarted on the same tty (the USB adapter kept plugged) and
+    a link that reopens after a drop must both open it (the second open was EINVAL)."""
+    device = PtyDevice(tmp_path / "tty")
+    device.plug()
+    for _ in range(3):
+        health = DriverHealth("rc")
+        link = SerialLink(device.path, 100_000, health=health, parity="E", stopbits=2)
+        reading = asyncio.create_task(_read_until(link, b"frame"))
+        await asyncio.sleep(0.05)
+        device.send(b"frame")
+        assert (await reading).endswith(b"frame")
+        assert health.connected and health.state == "ok", health.last_error
+        await link.close()
