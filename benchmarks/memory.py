@@ -3,9 +3,11 @@
 Starts ``usv daemon --config examples/usv.toml`` (the boat's configuration; its state and log
 directories moved to a temporary directory, no plant or twins: the devices are missing and
 retried) as the boat's systemd unit would, waits until the planner and learner workers are
-up and warm, then prints each process's RSS and PSS (proportional set size: shared pages
-split among the processes that map them, so the PSS column adds up to what the three really
-take) from /proc, and the totals. ``--links`` also enables MAVLink and zenoh on loopback.
+up and warm, then prints each process's RSS, PSS (proportional set size: shared pages
+split among the processes that map them, other programs' included) and USS (private pages)
+from /proc, their totals, and what they take together: the physical pages any of them
+has in memory, each counted once (from pagemap, as root), what they would take alone.
+``--links`` also enables MAVLink and zenoh on loopback.
 
     OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/memory.py [--links] [--settle 20]
 """
@@ -23,6 +25,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 BUDGET_MB = 350.0
 
@@ -37,12 +41,30 @@ def children(pid: int) -> list[int]:
     return out
 
 
-def memory_kb(pid: int) -> tuple[int, int]:
-    """(RSS, PSS) of ``pid`` in kB from /proc/<pid>/smaps_rollup."""
+def memory_kb(pid: int) -> tuple[int, int, int]:
+    """(RSS, PSS, USS) of ``pid`` in kB from /proc/<pid>/smaps_rollup (USS: its private
+    pages, which no other process maps)."""
     text = Path(f"/proc/{pid}/smaps_rollup").read_text()
-    rss = int(re.search(r"^Rss:\s+(\d+)", text, re.M).group(1))
-    pss = int(re.search(r"^Pss:\s+(\d+)", text, re.M).group(1))
-    return rss, pss
+
+    def field(name: str) -> int:
+        return int(re.search(rf"^{name}:\s+(\d+)", text, re.M).group(1))
+
+    return field("Rss"), field("Pss"), field("Private_Clean") + field("Private_Dirty")
+
+
+def frames(pid: int) -> set[int]:
+    """The physical page frames ``pid`` has in memory (from /proc/<pid>/pagemap: root only,
+    an empty set otherwise): their union over the processes is what they take together."""
+    out: set[int] = set()
+    page = os.sysconf("SC_PAGE_SIZE")
+    with open(f"/proc/{pid}/pagemap", "rb") as pagemap:
+        for line in Path(f"/proc/{pid}/maps").read_text().splitlines():
+            start, end = (int(x, 16) for x in line.split()[0].split("-"))
+            pagemap.seek(start // page * 8)
+            data = np.frombuffer(pagemap.read((end - start) // page * 8), dtype=np.uint64)
+            present = data[(data >> np.uint64(63)) == 1] & np.uint64((1 << 55) - 1)
+            out.update(present[present != 0].tolist())
+    return out
 
 
 def cmdline(pid: int) -> str:
@@ -109,17 +131,22 @@ def main() -> int:
             time.sleep(args.settle)
             pids = [daemon.pid, *children(daemon.pid)]
             rows = [(pid, name(pid), *memory_kb(pid)) for pid in pids]
+            together = set().union(*(frames(pid) for pid in pids))
         finally:
             daemon.send_signal(signal.SIGTERM)
             daemon.wait(timeout=30)
-    print(f"{'pid':>8}  {'RSS MB':>7}  {'PSS MB':>7}  process")
-    for pid, what, rss, pss in rows:
-        print(f"{pid:>8}  {rss / 1024:7.1f}  {pss / 1024:7.1f}  {what}")
-    rss_total = sum(r[2] for r in rows) / 1024
-    pss_total = sum(r[3] for r in rows) / 1024
-    print(f"{'total':>8}  {rss_total:7.1f}  {pss_total:7.1f}  ({len(rows)} processes; "
-          f"budget {BUDGET_MB:g} MB: RSS {rss_total / BUDGET_MB:.2f}x, "
+    print(f"{'pid':>8}  {'RSS MB':>7}  {'PSS MB':>7}  {'USS MB':>7}  process")
+    for pid, what, rss, pss, uss in rows:
+        print(f"{pid:>8}  {rss / 1024:7.1f}  {pss / 1024:7.1f}  {uss / 1024:7.1f}  {what}")
+    rss_total, pss_total, uss_total = (sum(r[k] for r in rows) / 1024 for k in (2, 3, 4))
+    print(f"{'total':>8}  {rss_total:7.1f}  {pss_total:7.1f}  {uss_total:7.1f}  ({len(rows)} "
+          f"processes; budget {BUDGET_MB:g} MB: RSS {rss_total / BUDGET_MB:.2f}x, "
           f"PSS {pss_total / BUDGET_MB:.2f}x)")
+    print("PSS also splits the pages they share with other programs on this machine")
+    if together:
+        union = len(together) * os.sysconf("SC_PAGE_SIZE") / 2**20
+        print(f"together (each page in memory counted once, from pagemap): {union:.1f} MB, "
+              f"{union / BUDGET_MB:.2f}x the budget")
     return 0
 
 
