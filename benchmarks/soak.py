@@ -137,7 +137,9 @@ def main() -> int:
             for minute in range(1, args.minutes + 1):
                 time.sleep(max(0.0, start + 60.0 * minute - time.monotonic()))
                 if sitl.proc.poll() is not None:
-                    print(f"usv sitl exited ({sitl.proc.returncode}) after {minute - 1} min")
+                    tail = "\n  ".join(sitl.text().splitlines()[-12:])
+                    print(f"usv sitl exited ({sitl.proc.returncode}) after {minute - 1} min; "
+                          f"its last lines:\n  {tail}")
                     break
                 now = time.monotonic()
                 with listener.lock:
@@ -160,6 +162,9 @@ def main() -> int:
                 print(f"{minute:>4} {missions:>8} {row['p99']:>7.2f} {row['overruns']:>8} "
                       f"{100 * loss:>9.2f}% {size:>7.1f} {files:>5}  {procs_text}", flush=True)
         text = sitl.text()
+        kept = Path(tempfile.gettempdir()) / "usv-soak-sitl.out"
+        kept.write_text(text, encoding="utf-8")
+        print(f"usv sitl's output: {kept}")
     return report(rows, text, args.minutes)
 
 
@@ -168,8 +173,8 @@ def report(rows: list[dict], text: str, minutes: int) -> int:
     outcomes = OUTCOME.findall(text)
     reached = sum(o == "reached the goal" for o in outcomes)
     print(f"missions: {len(outcomes)} flown, {reached} reached the goal")
-    errors = [line for line in text.splitlines() if "Traceback" in line or "timed out" in line]
-    print(f"harness errors: {len(errors)}" + (f" (first: {errors[0]})" if errors else ""))
+    crashes = re.findall(r"CRITICAL usv: \[supervisor\] task (\S+) ([^;]*);", text)
+    print(f"task crashes: {len(crashes)}" + "".join(f"\n  {t}: {why}" for t, why in crashes[:5]))
     ok = len(rows) == minutes
     if len(rows) > SETTLE_MIN:
         base, end = rows[SETTLE_MIN - 1]["rss"], rows[-1]["rss"]
