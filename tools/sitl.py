@@ -452,7 +452,8 @@ async def fly(world: SitlWorld, bus: Bus, missions: int,
               on_end: Callable[[MissionSummary], None] | None = None,
               first_number: int = 1) -> list[MissionSummary]:
     """Fly ``missions`` missions to the scenario's goal, numbered from ``first_number``; a
-    summary of each, also handed to ``on_end`` as each mission ends. MissionFailedError as soon
+    summary of each, also handed to ``on_end`` as each mission ends (then only that one has
+    its track, so a long run does not keep every mission's). MissionFailedError as soon
     as the daemon reports that it could not plan one (it holds then: nothing more would
     happen)."""
     clock = world.clock
@@ -462,7 +463,7 @@ async def fly(world: SitlWorld, bus: Bus, missions: int,
     for k in range(first_number, first_number + missions):
         if k > first_number:
             await carry_to_start(world, bus)
-        first = len(world.track)
+        world.track.clear()  # this mission's from here: kept whole, a soak's grew 1 MB a minute
         results = bus["mission_result"].subscribe(4)
         failures = bus["plan_failure"].subscribe(4)
         plans = bus["plan"].subscribe(4)
@@ -490,10 +491,11 @@ async def fly(world: SitlWorld, bus: Bus, missions: int,
         world.rc.set(switch=SwitchPosition.LOW)
         goal = np.array(world.scenario.goal)
         true_distance = float(np.hypot(*(world.state.eta[0, :2] - goal)))
-        summaries.append(MissionSummary(k, plan, result, model, true_distance,
-                                        world.track[first:]))
+        summary = MissionSummary(k, plan, result, model, true_distance, list(world.track))
         if on_end is not None:
-            on_end(summaries[-1])
+            on_end(summary)
+            summary = replace(summary, track=[])  # on_end had it: a soak keeps no tracks
+        summaries.append(summary)
         for sub in (results, failures, plans, models):
             sub.close()
         await wait_for(lambda: bus["mode"].latest.value.mode.value != "AUTO", clock, 10.0,
