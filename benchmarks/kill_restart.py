@@ -14,7 +14,7 @@ of four kinds, in turn:
 Then it checks what the issue asks: the restarted daemon comes up in HOLD (every HEARTBEAT
 for 2 s, with the RC switch still in AUTO for the rounds that killed it there); the learned
 model file is the one before the kill or a complete newer one (one more mission), never a
-mix, and the restarted daemon loads it; the newest MCAP file (the killed one's) reads up
+mix, and the restarted daemon loads it; the newest MCAP files (the killed one's) read up
 to within 1 s of the kill; no worker process of the killed daemon is left 10 s after it;
 no temporary file of an interrupted model write is left in the state directory. Prints
 each round's line and the counts. Exit code 1 if any check failed.
@@ -139,17 +139,17 @@ def model_state(state_dir: Path) -> tuple[bytes | None, int | None]:
 
 
 def last_log_time_s(log_dir: Path) -> float | None:
-    """Wall time (s) of the last message readable in the newest MCAP file."""
+    """Wall time (s) of the last message readable in the two newest MCAP files (the newest
+    may have been opened, by a mode change, too shortly before the kill to hold a chunk)."""
     files = sorted(log_dir.glob("*.mcap"), key=lambda f: f.stat().st_mtime_ns)
-    if not files:
-        return None
     last = None
-    with open(files[-1], "rb") as f:
-        try:
-            for _, _, message in NonSeekingReader(f).iter_messages(log_time_order=False):
-                last = message.log_time if last is None else max(last, message.log_time)
-        except McapError:
-            pass
+    for path in files[-2:]:
+        with open(path, "rb") as f:
+            try:
+                for _, _, message in NonSeekingReader(f).iter_messages(log_time_order=False):
+                    last = message.log_time if last is None else max(last, message.log_time)
+            except McapError:
+                pass
     return None if last is None else last / 1e9
 
 
