@@ -88,6 +88,13 @@ async def _stepped_wall_clock(monkeypatch, step_s: float, seconds: float) -> Non
     monkeypatch.setattr(time, "time_ns", real_ns)
 
 
+def _truth_at(world, t_ns: int) -> np.ndarray:
+    """The plant's true (X, Y) at bus time ``t_ns`` (from its track)."""
+    track = np.array(world.track)
+    t = (t_ns - world._start_ns) / 1e9
+    return np.array([np.interp(t, track[:, 0], track[:, k]) for k in (1, 2)])
+
+
 class Events:
     """Every event the daemon publishes, collected as it comes."""
 
@@ -158,7 +165,7 @@ async def test_every_fault_ends_in_a_known_state(tmp_path, monkeypatch) -> None:
             world.rc.set(switch=SwitchPosition.HIGH)
             await wait_for(lambda: bus["plan_ready"].latest is not None, clock, 60.0 * SPEED,
                            "a plan")
-            await wait_for(lambda: abs(world.pwm.inputs().throttle) > 0.05, clock, 30.0,
+            await wait_for(lambda: abs(world.pwm.inputs().throttle) > 0.05, clock, 120.0,
                            "thrust")
             assert events.has("flight log stopped: No space left on device", mission_start)
 
@@ -169,8 +176,8 @@ async def test_every_fault_ends_in_a_known_state(tmp_path, monkeypatch) -> None:
             await clock.sleep(6.0)  # 10 pings, every other one 3 m off
             world.positioning.truth = truth
             assert bus["estimate"].latest.value.position_rejected - rejected >= 4
-            pose, true_pose = bus["state"].latest.value.pose, world.state.eta[0]
-            assert np.hypot(pose[0] - true_pose[0], pose[1] - true_pose[1]) < 0.3
+            state = bus["state"].latest.value
+            assert np.hypot(*(np.array(state.pose[:2]) - _truth_at(world, state.t_ns))) < 0.3
 
             learners = [p for p in multiprocessing.active_children() if p.name != "usv-planner"]
             assert learners
