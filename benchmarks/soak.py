@@ -116,11 +116,13 @@ def main() -> int:
     """Start the run, sample each minute, report."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--minutes", type=int, default=60)
+    parser.add_argument("--speed", type=float, default=SPEED,
+                        help=f"simulated time per wall second (default {SPEED:g})")
     args = parser.parse_args()
     rows: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="usv-soak-") as tmp, sitl_processes() as procs:
         out = Path(tmp) / "out"
-        sitl = SitlProcess([str(SCENARIO), "--missions", "100000", "--speed", f"{SPEED:g}",
+        sitl = SitlProcess([str(SCENARIO), "--missions", "100000", "--speed", f"{args.speed:g}",
                             "--rate", f"{RATE_HZ:g}", "--vehicle-id", VEHICLE, "--fresh",
                             "--out", str(out)], Path(tmp) / "sitl.out")
         procs.append(sitl)
@@ -130,7 +132,7 @@ def main() -> int:
             listener = Listener(session)
             start = time.monotonic()
             last_t, last_states = start, 0
-            print(f"== soak: usv sitl {SCENARIO.name} at --speed {SPEED:g} for "
+            print(f"== soak: usv sitl {SCENARIO.name} at --speed {args.speed:g} for "
                   f"{args.minutes} min wall", flush=True)
             print(f"{'min':>4} {'missions':>8} {'p99 ms':>7} {'overruns':>8} {'state loss':>10} "
                   f"{'log MB':>7} {'files':>5}  RSS MB per process", flush=True)
@@ -144,7 +146,7 @@ def main() -> int:
                 now = time.monotonic()
                 with listener.lock:
                     states, health = listener.states, listener.health
-                expected = (now - last_t) * SPEED * RATE_HZ
+                expected = (now - last_t) * args.speed * RATE_HZ
                 loss = 1.0 - (states - last_states) / expected
                 last_t, last_states = now, states
                 rss = {}
@@ -165,10 +167,10 @@ def main() -> int:
         kept = Path(tempfile.gettempdir()) / "usv-soak-sitl.out"
         kept.write_text(text, encoding="utf-8")
         print(f"usv sitl's output: {kept}")
-    return report(rows, text, args.minutes)
+    return report(rows, text, args.minutes, args.speed)
 
 
-def report(rows: list[dict], text: str, minutes: int) -> int:
+def report(rows: list[dict], text: str, minutes: int, speed: float) -> int:
     """The summary lines; the exit code."""
     outcomes = OUTCOME.findall(text)
     reached = sum(o == "reached the goal" for o in outcomes)
@@ -194,7 +196,7 @@ def report(rows: list[dict], text: str, minutes: int) -> int:
     if rows:
         per_min = rows[-1]["log_mb"] / len(rows)
         print(f"log: {rows[-1]['log_mb']:.1f} MB in {rows[-1]['files']} files after "
-              f"{len(rows)} min ({per_min:.2f} MB per wall minute at --speed {SPEED:g})")
+              f"{len(rows)} min ({per_min:.2f} MB per wall minute at --speed {speed:g})")
     print(f"{'meets' if ok else 'does NOT meet'} the bar: the hour flown, every process's RSS "
           f"growth after minute {SETTLE_MIN} under {100 * GROWTH_BAR:.0f}%")
     return 0 if ok else 1
