@@ -34,6 +34,10 @@ def _inputs(calibration: ActuatorCalibration, pulses: dict[int, float]) -> Actua
     return ActuatorInputs(*calibration.commanded(pulses))
 
 
+HISTORY_KEPT = 10_000
+"""Pulse changes a twin keeps at least (the newest; a few minutes of flight at 50 Hz)."""
+
+
 class PwmSysfsTwin:
     """A PWM chip's sysfs directory: ``npwm``, ``export``, ``unexport`` and ``pwmM/`` files.
 
@@ -105,6 +109,8 @@ class PwmSysfsTwin:
         after = self.pulses_us()
         if after != before:
             self.history.append((time.monotonic_ns(), after))
+            if len(self.history) > 2 * HISTORY_KEPT:  # a soak's grew 1 MB a minute
+                del self.history[:-HISTORY_KEPT]
 
     def _export(self, channel: int) -> None:
         final = self.chip_dir / f"pwm{channel}"
