@@ -27,18 +27,16 @@ import numpy as np
 from scipy.linalg import expm, solve_continuous_lyapunov
 
 from algorithms.control import (
-    ControlError,
     Controller,
-    closed_loop_margin,
     closed_loop_matrix,
-    design_controller,
+    plan_controllers,
     underactuation_residual,
 )
 from algorithms.error_flow import flow_cov, flow_mean, jacobian, remainder, switch
 from algorithms.error_flow import reference_pose as flow_reference_pose
 from algorithms.maneuvers import ALONG_TRACK_END, HEADING_END, Maneuver, Plan
 from algorithms.model import VesselModel
-from algorithms.saturation import SaturatedCommand, saturated_command
+from algorithms.saturated_command import SaturatedCommand, saturated_command
 
 ALONG, CROSS, HEADING = 3, 4, 5
 """Indices of the reference-local position errors in e0."""
@@ -153,28 +151,6 @@ def maneuver_dynamics(model: VesselModel, ctrl: Controller, W_nu: np.ndarray) ->
     B = np.vstack([b, np.zeros((3, 2))])
     return ManeuverDynamics(A0, d, S1T, W, B=B, K=ctrl.K, tau_ff=ctrl.tau_ff,
                             thrust_max=float(model.limits.thrust_max))
-
-
-def plan_controllers(model: VesselModel, plan: Plan) -> tuple[Controller, ...]:
-    """One LQR controller per maneuver, designed once per distinct (letter, nu_r).
-
-    Raises ControlError when a maneuver's closed loop around ``model`` is not stable.
-    """
-    cache: dict[tuple, Controller] = {}
-    out = []
-    for m in plan.maneuvers:
-        key = (m.letter, *np.round(m.nu_r, 12))
-        if key not in cache:
-            ctrl = design_controller(model, m.nu_r, m.position_feedback)
-            margin = closed_loop_margin(model, ctrl)
-            if not margin < 0.0:
-                raise ControlError(
-                    f"closed loop of maneuver '{m.letter}' is unstable "
-                    f"(pole real part {margin:.3g})"
-                )
-            cache[key] = ctrl
-        out.append(cache[key])
-    return tuple(out)
 
 
 @dataclass(frozen=True)

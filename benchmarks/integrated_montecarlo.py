@@ -23,8 +23,8 @@ import time
 import numpy as np
 
 from algorithms.error_stats import plan_controllers, predict
+from algorithms.free_parameters import ModelUncertainty
 from algorithms.learning import a_priori
-from algorithms.model_uncertainty import ModelUncertainty
 from algorithms.obstacles import ObstacleMap
 from algorithms.plan_io import format_plan
 from algorithms.planner import PlanningProblem, plan

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from algorithms.model_uncertainty import ModelUncertainty
+from algorithms.free_parameters import ModelUncertainty
 from algorithms.plan_io import format_plan
 from algorithms.planner import PlanningProblem, PlanResult, plan, warm_up
 from algorithms.scenario import load_scenario

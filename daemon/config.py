@@ -204,6 +204,10 @@ class LearningSection(_Section):
 class PathsSection(_Section):
     state_dir: Text = "/var/lib/usv"
     log_dir: Text = "/var/log/usv"
+    log_file_mb: Annotated[float, _in(0.0, open_low=True)] = 32.0
+    """A flight log file this long is finished and the next one started."""
+    log_budget_mb: Annotated[float, _in(0.0, open_low=True)] = 1024.0
+    """The most the flight logs may take in ``log_dir``: the oldest files are deleted."""
 
 
 class OriginSection(_Section):
@@ -296,6 +300,8 @@ class DaemonConfig:
     health_period_s = property(lambda self: self.file.health_period_s)
     state_dir = property(lambda self: _resolve(self.path.parent, self.file.paths.state_dir))
     log_dir = property(lambda self: _resolve(self.path.parent, self.file.paths.log_dir))
+    log_file_mb = property(lambda self: self.file.paths.log_file_mb)
+    log_budget_mb = property(lambda self: self.file.paths.log_budget_mb)
 
     @property
     def prior_std(self) -> dict[str, float]:
@@ -458,6 +464,10 @@ def config_from_dict(data: dict, path: Path) -> DaemonConfig:
     zenoh = checks.zenoh(file.zenoh, limits)
     fx = file.foxglove
     foxglove = FoxgloveConfig(fx.host, fx.port) if fx.enabled else None
+    paths = file.paths
+    if paths.log_budget_mb < paths.log_file_mb:
+        checks.problems.append(f"{where}: paths.log_budget_mb = {paths.log_budget_mb:g} "
+                               f"(expected at least paths.log_file_mb = {paths.log_file_mb:g})")
     problems += checks.problems
     if problems:
         raise ConfigError("\n".join(problems))

@@ -35,11 +35,10 @@ from typing import Any
 import numpy as np
 from shapely.geometry import Polygon
 
-from algorithms import planner
-from algorithms.error_stats import CROSS, plan_controllers
+from algorithms.control import plan_controllers
+from algorithms.free_parameters import ModelUncertainty
 from algorithms.maneuvers import Plan
 from algorithms.model import N_PARAMS, PARAM_INDEX, PARAM_NAMES, ModelError, VesselModel
-from algorithms.model_uncertainty import ModelUncertainty
 from algorithms.plan_io import format_plan, format_probability, plan_to_json
 from algorithms.scenario import Scenario
 from daemon import sdnotify
@@ -114,6 +113,9 @@ class PlanOutcome:
 
 def compute_plan(job: PlanJob) -> PlanOutcome:
     """Solve one job (runs in the worker process)."""
+    from algorithms import planner  # numba's compiled kernels: in the worker only (memory)
+    from algorithms.error_stats import CROSS
+
     try:
         problem = planner.PlanningProblem.from_scenario(job.scenario, start=job.start,
                                                         start_letter="e", cw=job.cw,
@@ -141,8 +143,10 @@ def compute_plan(job: PlanJob) -> PlanOutcome:
 def _serve(conn: Connection, uncertainty: bool = False) -> None:
     """The worker's loop: a job in, an outcome out, until the daemon closes the pipe; with
     ``uncertainty`` its warm-up loads the integrated planner's kernels too."""
+    from algorithms.planner import warm_up  # the worker's process alone loads numba
+
     with contextlib.suppress(EOFError, KeyboardInterrupt):
-        conn.send(planner.warm_up(uncertainty))  # the seconds it took: the worker is ready
+        conn.send(warm_up(uncertainty))  # the seconds it took: the worker is ready
         while True:
             conn.send(compute_plan(conn.recv()))
 

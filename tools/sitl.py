@@ -473,10 +473,11 @@ async def fly(world: SitlWorld, bus: Bus, missions: int,
               first_number: int = 1,
               before: Callable[[int], None] | None = None) -> list[MissionSummary]:
     """Fly ``missions`` missions to the scenario's goal, numbered from ``first_number``; a
-    summary of each, also handed to ``on_end`` as each mission ends; ``before`` is called
-    with each mission's number in this run (1, 2, ...) before it starts (e.g. to change the
-    truth). MissionFailedError as soon as the daemon reports that it could not plan one (it
-    holds then: nothing more would happen)."""
+    summary of each, also handed to ``on_end`` as each mission ends (then only that one has
+    its track, so a long run does not keep every mission's); ``before`` is called with each
+    mission's number in this run (1, 2, ...) before it starts (e.g. to change the truth).
+    MissionFailedError as soon as the daemon reports that it could not plan one (it holds
+    then: nothing more would happen)."""
     clock = world.clock
     await wait_for(lambda: bus["state"].latest is not None, clock, 30.0, "a state estimate")
     await arm(world, bus)
@@ -487,7 +488,7 @@ async def fly(world: SitlWorld, bus: Bus, missions: int,
         if before is not None:
             before(k - first_number + 1)
         prior = bus["model"].latest
-        first = len(world.track)
+        world.track.clear()  # this mission's from here: kept whole, a soak's grew 1 MB a minute
         results = bus["mission_result"].subscribe(4)
         failures = bus["plan_failure"].subscribe(4)
         plans = bus["plan"].subscribe(4)
@@ -515,12 +516,13 @@ async def fly(world: SitlWorld, bus: Bus, missions: int,
         world.rc.set(switch=SwitchPosition.LOW)
         goal = np.array(world.scenario.goal)
         true_distance = float(np.hypot(*(world.state.eta[0, :2] - goal)))
-        summaries.append(MissionSummary(k, plan, result, model, true_distance,
-                                        world.track[first:],
-                                        None if prior is None else prior.value,
-                                        world.truth.beta.copy()))
+        summary = MissionSummary(k, plan, result, model, true_distance, list(world.track),
+                                 None if prior is None else prior.value,
+                                 world.truth.beta.copy())
         if on_end is not None:
-            on_end(summaries[-1])
+            on_end(summary)
+            summary = replace(summary, track=[])  # on_end had it: a soak keeps no tracks
+        summaries.append(summary)
         for sub in (results, failures, plans, models):
             sub.close()
         await wait_for(lambda: bus["mode"].latest.value.mode.value != "AUTO", clock, 10.0,

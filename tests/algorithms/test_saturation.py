@@ -14,12 +14,12 @@ from algorithms.control import control_law
 from algorithms.error_stats import plan_controllers, predict
 from algorithms.plan_io import format_plan, parse_plan
 from algorithms.planner import PlanningProblem, plan
+from algorithms.saturated_command import saturated_command
 from algorithms.saturation import (
     Saturation,
     mean_commands,
     predicted_saturation,
     probability_outside,
-    saturated_command,
 )
 from algorithms.scenario import load_scenario
 from daemon.planner_service import PlanJob, compute_plan

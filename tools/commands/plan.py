@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from algorithms.free_parameters import ModelUncertainty
 from algorithms.model import PARAM_INDEX
-from algorithms.model_uncertainty import ModelUncertainty
 from algorithms.plan_io import format_plan, format_probability, plan_to_json
 from algorithms.planner import MAX_ITERATIONS, PlanningProblem, Termination, plan, warm_up
 from algorithms.scenario import Scenario, load_scenario
