@@ -73,7 +73,8 @@ def _node_of(search: _Search, ms: tuple):
 
 def test_the_guided_search_finds_the_exact_plan_in_fewer_iterations_with_a_true_bound(
         exact, guided):
-    assert guided.cost <= exact.cost * (1 + GAP.suboptimality)
+    # the same plan reached by another path of nodes gates its legs apart: 1e-7 in cost
+    assert guided.cost <= exact.cost * (1 + GAP.suboptimality + 1e-6)
     assert guided.iterations < exact.iterations
     assert guided.bound >= 1.0
     assert guided.cost / guided.bound <= exact.cost * (1 + 1e-9)  # a lower bound

@@ -167,7 +167,9 @@ async def test_every_fault_ends_in_a_known_state(tmp_path, monkeypatch) -> None:
                            "a plan")
             await wait_for(lambda: abs(world.pwm.inputs().throttle) > 0.05, clock, 120.0,
                            "thrust")
-            assert events.has("flight log stopped: No space left on device", mission_start)
+            # the file's buffer meets the full disk when it first flushes
+            await wait_for(lambda: events.has("flight log stopped: No space left on device",
+                                              mission_start), clock, 30.0, "the log's stop")
 
             rejected = bus["estimate"].latest.value.position_rejected
             truth, pings = world.positioning.truth, itertools.count()
