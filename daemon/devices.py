@@ -71,9 +71,16 @@ async def watch(bus: Bus, port: str, health: DriverHealth) -> None:
     again (see the module docstring)."""
     reported: set[str] = set()
     what = f"{health.name} on {port}"
+    reconnects = health.reconnects
     while True:
         _status(bus, health)
         now = problem(health)
+        if now == "" and not reported and health.reconnects > reconnects and health.last_error:
+            # failed and reopened between two looks: said all the same, and that it works
+            reported.add(health.last_error)
+            bus["events"].publish(Event(bus.clock.now_ns(), Severity.WARNING, "devices",
+                                        f"{what}: {health.last_error}; reopened"))
+        reconnects = health.reconnects
         if now and now not in reported:
             reported.add(now)
             bus["events"].publish(Event(bus.clock.now_ns(), Severity.WARNING, "devices",

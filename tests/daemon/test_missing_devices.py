@@ -144,3 +144,28 @@ async def test_each_problem_is_said_once_until_the_device_works_again() -> None:
                      "rate); retrying",
                      "compass on /dev/ttyS0: working",
                      "compass on /dev/ttyS0: no such port; retrying"]
+
+
+@pytest.mark.asyncio
+async def test_a_failure_reopened_between_two_looks_is_still_said() -> None:
+    """An actuator whose write failed and whose channel was reopened before the watcher
+    looked again (the health is ok at both looks) is reported, and working again."""
+    bus = Bus(_FastClock())
+    bus.bind_loop(asyncio.get_running_loop())
+    declare_topics(bus)
+    events = bus["events"].subscribe(64)
+    health = DriverHealth("actuators")
+    health.state = "ok"
+    watcher = asyncio.create_task(watch(bus, "/sys/class/pwm/pwmchip0", health))
+    try:
+        await asyncio.sleep(0.05)
+        health.last_error, health.reconnects = "FileNotFoundError: pwm1/duty_cycle", 1
+        await asyncio.sleep(0.05)
+    finally:
+        watcher.cancel()
+        await asyncio.gather(watcher, return_exceptions=True)
+    texts = []
+    while (item := events.get_nowait()) is not None:
+        texts.append(item.value.text)
+    assert texts == ["actuators on /sys/class/pwm/pwmchip0: FileNotFoundError: pwm1/duty_cycle; "
+                     "reopened", "actuators on /sys/class/pwm/pwmchip0: working"]
