@@ -16,9 +16,6 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import multiprocessing
-import os
-import threading
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +38,7 @@ from daemon.handoff import ControllerUpdate, ManeuverData, PlanReady
 from daemon.messages import Event, LearnerStatus, MissionResult, ModelMessage, Severity
 from daemon.model_store import StoredModel, load_model, save_model
 from daemon.parameters import ParameterStore
+from daemon.parent_watch import exit_with_parent
 from daemon.tuning import tuned_vessel
 
 MIN_SAMPLES = 2
@@ -63,18 +61,6 @@ def learn_maneuver(learner: Learner, data: LearningData, plan: Plan,
         return update, None
     model = learner.vessel.with_beta(update.learner.estimate.beta)
     return update, plan_controllers(model, plan)
-
-
-def exit_with_parent() -> None:
-    """Worker initializer: end this process when the daemon dies (even by kill -9)."""
-    parent = os.getppid()
-
-    def watch() -> None:
-        while os.getppid() == parent:
-            time.sleep(0.5)
-        os._exit(0)
-
-    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
 def finish_mission(learner: Learner) -> Posterior:

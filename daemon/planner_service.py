@@ -53,6 +53,7 @@ from daemon.messages import (
     Severity,
 )
 from daemon.parameters import ParameterStore
+from daemon.parent_watch import exit_with_parent
 from daemon.tuning import planning_base, tuned_vessel
 
 log = logging.getLogger(__name__)
@@ -145,6 +146,7 @@ def _serve(conn: Connection, uncertainty: bool = False) -> None:
     ``uncertainty`` its warm-up loads the integrated planner's kernels too."""
     from algorithms.planner import warm_up  # the worker's process alone loads numba
 
+    exit_with_parent()  # a plan in progress does not read the pipe: kill -9 of the daemon
     with contextlib.suppress(EOFError, KeyboardInterrupt):
         conn.send(warm_up(uncertainty))  # the seconds it took: the worker is ready
         while True:
